@@ -1,0 +1,135 @@
+"""Atomic writes, manifests and safe checkpoints (msgpack via flax.serialization; no pickle).
+
+A checkpoint file holds ``{"schema", "manifest", "params"}``. Loading checks the schema, the
+task and every parameter's shape against a template, so a checkpoint of another task or
+another configuration is a one-line error rather than a crash deep inside JAX.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from flax import serialization
+
+from fapl_jax.errors import UserError
+
+CHECKPOINT_SCHEMA = "fapl-jax/checkpoint/1"
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def code_version() -> str:
+    """Package version plus the git commit (with '+dirty') when run from a checkout."""
+    from fapl_jax import __version__
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                             capture_output=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, text=True, capture_output=True, timeout=5).stdout
+    except (OSError, subprocess.SubprocessError):
+        rev, dirty = "", ""
+    return f"{__version__}+{rev}{'.dirty' if dirty.strip() else ''}" if rev else __version__
+
+
+def make_manifest(task: str, seed: int, config: dict, started: float, **extra) -> dict:
+    """Provenance of an artifact: command, seed, config, versions, wall time."""
+    import flax
+    import optax
+
+    return {
+        "task": task,
+        "seed": seed,
+        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "config": config,
+        "code_version": code_version(),
+        "versions": {"python": platform.python_version(), "jax": jax.__version__,
+                     "flax": flax.__version__, "optax": optax.__version__,
+                     "numpy": np.__version__},
+        "platform": platform.platform(),
+        "wall_time_s": round(time.time() - started, 3),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **extra,
+    }
+
+
+def save_checkpoint(path: str | os.PathLike, params: Any, manifest: dict) -> str:
+    """Serialize params (any pytree of arrays) with its manifest; returns the sha256."""
+    state = serialization.to_state_dict(jax.tree_util.tree_map(np.asarray, params))
+    blob = serialization.msgpack_serialize(
+        {"schema": CHECKPOINT_SCHEMA, "manifest": json.dumps(manifest), "params": state})
+    atomic_write_bytes(path, blob)
+    return hashlib.sha256(blob).hexdigest()
+
+
+def _shape_mismatches(template: Any, loaded: Any) -> list[str]:
+    flat_t = dict(jax.tree_util.tree_flatten_with_path(template)[0])
+    flat_l = dict(jax.tree_util.tree_flatten_with_path(loaded)[0])
+    problems = []
+    for path, leaf in flat_t.items():
+        name = jax.tree_util.keystr(path)
+        if path not in flat_l:
+            problems.append(f"missing {name}")
+        elif np.shape(flat_l[path]) != np.shape(leaf):
+            problems.append(f"{name} has shape {np.shape(flat_l[path])}, expected {np.shape(leaf)}")
+    problems += [f"unexpected {jax.tree_util.keystr(p)}" for p in flat_l if p not in flat_t]
+    return problems
+
+
+def load_checkpoint(path: str | os.PathLike, template: Any, task: str) -> tuple[Any, dict]:
+    """Load params shaped like ``template`` (a pytree with the expected shapes).
+
+    Raises UserError (one line) on a missing/corrupt file, another task, or other shapes.
+    """
+    path = Path(path)
+    rebuild = f"rebuild it with `python train.py --task {task} --out {path.parent}`"
+    if not path.is_file():
+        raise UserError(f"checkpoint {path} not found: {rebuild}")
+    try:
+        blob = serialization.msgpack_restore(path.read_bytes())
+        schema, manifest = blob["schema"], json.loads(blob["manifest"])
+        state = blob["params"]
+    except Exception as exc:  # msgpack raises several types on garbage
+        raise UserError(f"checkpoint {path} is not a fapl-jax checkpoint ({exc}): {rebuild}")
+    if schema != CHECKPOINT_SCHEMA:
+        raise UserError(f"checkpoint {path} has schema {schema!r}, expected "
+                        f"{CHECKPOINT_SCHEMA!r}: {rebuild}")
+    if manifest.get("task") != task:
+        raise UserError(f"checkpoint {path} was made for task {manifest.get('task')!r}, not "
+                        f"{task!r}: pass a {task} checkpoint folder or {rebuild}")
+    problems = _shape_mismatches(serialization.to_state_dict(template), state)
+    if problems:
+        raise UserError(f"checkpoint {path} does not match this configuration "
+                        f"({'; '.join(problems[:3])}): {rebuild}")
+    return serialization.from_state_dict(template, state), manifest

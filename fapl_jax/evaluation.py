@@ -1,0 +1,74 @@
+"""Batched evaluation of several policies in one jitted pass, results.json and the table."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fapl_jax.episode import Policy, batch_rollout
+from fapl_jax.metrics import summarize
+from fapl_jax.spec import EpisodeSpec
+
+
+class Method(NamedTuple):
+    """A policy to evaluate. ``params`` has a leading seed axis [S] when ``per_seed``;
+    otherwise it is shared and ``num_seeds`` evaluation keys give the spread (RE, LPRE)."""
+
+    policy: Policy
+    params: Any
+    per_seed: bool
+    num_seeds: int
+
+
+def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
+                key: jax.Array) -> dict[str, dict]:
+    """Roll out every method on every sample, vmapped over samples and seeds, in one jit.
+
+    Returns per method ``{"passed", "trials", "cost"}`` arrays [S, N] and ``"actions"`` [S, N, T].
+    """
+    names = sorted(methods)
+    keys = dict(zip(names, jax.random.split(key, len(names))))
+
+    def run_all(params_by_name, samples):
+        out = {}
+        for name in names:
+            m = methods[name]
+            seed_keys = jax.random.split(keys[name], m.num_seeds)
+            fn = lambda p, k, m=m: batch_rollout(spec, m.policy, p, samples, k)
+            final, rec = jax.vmap(fn, in_axes=(0 if m.per_seed else None, 0))(
+                params_by_name[name], seed_keys)
+            out[name] = {"passed": final.passed, "trials": final.t, "cost": final.cost,
+                         "actions": jnp.where(rec.live, rec.action, -1)}
+        return out
+
+    params = {n: methods[n].params for n in names}
+    return jax.tree_util.tree_map(np.asarray, jax.jit(run_all)(params, samples))
+
+
+def summarize_methods(rollouts: dict[str, dict], key: jax.Array) -> dict[str, dict]:
+    """Metrics with bootstrap intervals for each method's rollouts (see ``run_methods``)."""
+    keys = jax.random.split(key, len(rollouts))
+    return {name: summarize(r["passed"], r["trials"], r["cost"], k)
+            for (name, r), k in zip(sorted(rollouts.items()), keys)}
+
+
+def format_table(summaries: dict[str, dict], order: list[str], paper: dict | None = None,
+                 with_pc: bool = False) -> str:
+    """A plain-text table like the paper's: tsr/% [95% CI], (100/pc), tns, and paper values."""
+    head = f"{'Method':<8} {'tsr/%':>7} {'95% CI':>15}"
+    head += f" {'100/pc':>7}" if with_pc else ""
+    head += f" {'tns':>5}" + ("   paper tsr/tns" if paper else "")
+    lines = [head, "-" * len(head)]
+    for name in order:
+        s = summaries[name]
+        lo, hi = s["tsr_ci"]
+        row = f"{name:<8} {100 * s['tsr']:7.2f} {f'[{100 * lo:.2f}, {100 * hi:.2f}]':>15}"
+        row += f" {s['pc_inv']:7.2f}" if with_pc else ""
+        row += f" {s['tns']:5.2f}"
+        if paper and name in paper:
+            row += "   " + " / ".join(f"{v:g}" for v in paper[name])
+        lines.append(row)
+    return "\n".join(lines)

@@ -1,0 +1,65 @@
+"""FMP-1 and FMP-2 (paper Sec. IV-B) as Flax modules built from a task's pieces.
+
+FMP-1 (feature masking):  e = E_o(o) * E_m(m_t);        Q = D(e)
+FMP-2 (recurrent memory): e = E_o'(o) at t=0, E_m(m_t) after;  Q = D(GRU(e, h))
+
+E_o(o) is pi0's frozen observation encoder: the engine receives its output, cached once per
+sample, as ``obs["features"]``; the modules here hold only the trainable FA parts.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+class Identity(nn.Module):
+    """E_m or D as an identity transform (paper: classification, FMP-2 of reorientation)."""
+
+    @nn.compact
+    def __call__(self, x):
+        return x
+
+
+class FMP1(nn.Module):
+    """Failure-aware feature-masking policy. Q = D(features * E_m(memory)).
+
+    memory_encoder maps m_t [A] to the feature shape (identity, a replica/broadcast, or a
+    learned copy of E_o for FMP-1.5); decoder maps the masked features to Q [A].
+    """
+
+    memory_encoder: nn.Module
+    decoder: nn.Module
+
+    @nn.compact
+    def __call__(self, features, memory, first, carry):
+        del first
+        e = features * self.memory_encoder(memory)
+        return self.decoder(e).astype(jnp.float32), carry
+
+
+class FMP2(nn.Module):
+    """Failure-aware recurrent-memory policy. Q = D(GRU(e, h)).
+
+    obs_encoder turns the cached E_o(o) into the GRU input at the first trial (identity, or
+    the paper's extra blocks); memory_encoder does the same for m_t afterwards. Both must
+    produce the same shape [F]; ``hidden`` is the GRU width.
+    """
+
+    hidden: int
+    obs_encoder: nn.Module
+    memory_encoder: nn.Module
+    decoder: nn.Module
+
+    @nn.compact
+    def __call__(self, features, memory, first, carry):
+        e_obs = self.obs_encoder(features)
+        e_mem = self.memory_encoder(memory)
+        e = jnp.where(first, e_obs, e_mem)
+        carry, h = nn.GRUCell(features=self.hidden)(carry, e)
+        return self.decoder(h).astype(jnp.float32), carry
+
+
+def gru_zero_carry(hidden: int):
+    """init_carry for FMP2: a zero hidden state [hidden]."""
+    return lambda: jnp.zeros((hidden,), jnp.float32)

@@ -1,0 +1,64 @@
+"""tsr, tns, 100/pc (paper Sec. V-B) with bootstrap intervals, and RE's analytic pass rate.
+
+tsr    = fraction of samples that pass within T trials
+tns    = mean trial count (1-based) over the passed samples only
+pc_inv = mean over all samples of 100 / cost of the passing trial, 0 where none passed
+"""
+
+from __future__ import annotations
+
+from math import comb
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Array = jax.Array
+
+
+def episode_metrics(passed: Array, trials: Array, cost: Array) -> dict:
+    """passed [N] bool, trials [N] int (trials used), cost [N] float -> scalar metrics."""
+    passed_f = passed.astype(jnp.float32)
+    n_pass = passed_f.sum()
+    tns = jnp.where(n_pass > 0, (trials * passed_f).sum() / jnp.maximum(n_pass, 1.0), jnp.nan)
+    pc_inv = jnp.where(passed, 100.0 / jnp.where(passed, cost, 1.0), 0.0).mean()
+    return {"tsr": passed_f.mean(), "tns": tns, "pc_inv": pc_inv}
+
+
+def bootstrap_interval(values: np.ndarray, key: Array, num_resamples: int = 2000,
+                       level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean over the last axis.
+
+    values: [N] or [S, N] (seeds x samples; each resample draws the same sample indices for
+    every seed and averages over seeds too, so the interval covers the sample noise of the
+    seed-averaged metric).
+    """
+    values = jnp.atleast_2d(jnp.asarray(values, jnp.float32))
+    n = values.shape[-1]
+    idx = jax.random.randint(key, (num_resamples, n), 0, n)
+    means = values[:, idx].mean(axis=(0, 2))
+    lo, hi = jnp.quantile(means, jnp.array([(1 - level) / 2, (1 + level) / 2]))
+    return float(lo), float(hi)
+
+
+def re_pass_probability(num_passing: np.ndarray, num_actions: int, max_trials: int) -> np.ndarray:
+    """P(RE passes within T draws without replacement) = 1 - C(A-p, T) / C(A, T). [N] -> [N]."""
+    total = comb(num_actions, max_trials)
+    return np.array([1.0 - comb(num_actions - int(p), max_trials) / total for p in num_passing])
+
+
+def summarize(passed: np.ndarray, trials: np.ndarray, cost: np.ndarray, key: Array) -> dict:
+    """Metrics of one method over seeds. passed/trials/cost: [S, N] -> JSON-ready dict."""
+    passed, trials, cost = (np.atleast_2d(np.asarray(x)) for x in (passed, trials, cost))
+    per_seed = [jax.tree_util.tree_map(float, episode_metrics(p, t, c))
+                for p, t, c in zip(passed, trials, cost)]
+    pc = np.where(passed, 100.0 / np.where(passed, cost, 1.0), 0.0)
+    mean = {m: float(np.mean([s[m] for s in per_seed])) for m in ("tsr", "tns", "pc_inv")}
+    k1, k2 = jax.random.split(key)
+    return {
+        **mean,
+        "tsr_ci": list(bootstrap_interval(passed.astype(np.float32), k1)),
+        "pc_inv_ci": list(bootstrap_interval(pc.astype(np.float32), k2)),
+        "seeds": per_seed,
+        "tsr_seed_std": float(np.std([s["tsr"] for s in per_seed])),
+    }

@@ -1,0 +1,1 @@
+"""Sequential image classification (paper Appendix A-1): action = label, check = "correct?"."""
