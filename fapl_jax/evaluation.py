@@ -49,10 +49,13 @@ def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
 
 
 def summarize_methods(rollouts: dict[str, dict], key: jax.Array) -> dict[str, dict]:
-    """Metrics with bootstrap intervals for each method's rollouts (see ``run_methods``)."""
-    keys = jax.random.split(key, len(rollouts))
-    return {name: summarize(r["passed"], r["trials"], r["cost"], k)
-            for (name, r), k in zip(sorted(rollouts.items()), keys)}
+    """Metrics with bootstrap intervals for each method's rollouts (see ``run_methods``).
+
+    Every method is resampled with the same sample indices (one key), so methods that act
+    alike get identical intervals and differences between methods are paired.
+    """
+    return {name: summarize(r["passed"], r["trials"], r["cost"], key)
+            for name, r in sorted(rollouts.items())}
 
 
 def format_table(summaries: dict[str, dict], order: list[str], paper: dict | None = None,

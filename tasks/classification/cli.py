@@ -1,0 +1,187 @@
+"""train/evaluate commands for sequential image classification."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from fapl_jax import artifacts, dqn, evaluation, metrics, policies
+from fapl_jax.errors import UserError
+from fapl_jax.progress import host_progress
+from tasks.classification import data, pi0, task
+
+TASK = "classification"
+SHIPPED = Path(__file__).resolve().parents[2] / "data" / "classification"
+PAPER_TABLE_I = {"RE": (0.54, 2.93), "LPRE": (70.06, 1.01), "SP": (89.05, 1.39),
+                 "FMP-1": (89.05, 1.39), "FMP-2": (89.07, 1.39)}
+ORDER = ["RE", "LPRE", "SP", "FMP-1", "FMP-2"]
+
+
+def add_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="runs/classification", help="checkpoint folder to write")
+    p.add_argument("--train-logits", help=".npz with logits [N, C], labels [N] for DQN training")
+    p.add_argument("--test-logits", help=".npz with logits [N, C], labels [N] (checked, noted)")
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
+    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate)
+    p.add_argument("--pi0-epochs", type=int, default=pi0.Pi0Config().epochs)
+    p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
+
+
+def add_evaluate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoints", default=str(SHIPPED), help="folder written by train.py")
+    p.add_argument("--out", default="runs/classification/eval", help="folder for results.json")
+    p.add_argument("--test-logits", help="test .npz (required if trained from logits files)")
+    p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for RE and LPRE")
+
+
+def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits) -> dict:
+    """Train pi0 on the digits pi0 split, or reuse OUT/pi0.msgpack made with the same config."""
+    path = out / "pi0.msgpack"
+    template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"]
+    want = {"seed": seed, "pi0": dataclasses.asdict(cfg)}
+    if path.is_file() and not retrain:
+        params, manifest = artifacts.load_checkpoint(path, template, TASK)
+        if {"seed": manifest["seed"], "pi0": manifest["config"]} == want:
+            print(f"reusing pi0 from {path}")
+            return params
+    started = time.time()
+    print(f"training pi0 (DigitsCNN, {cfg.epochs} epochs) on {len(splits['pi0'][1])} images")
+    params, losses = pi0.train_pi0(jax.random.PRNGKey(seed), *splits["pi0"], cfg)
+    acc = {k: float((pi0.pi0_logits(params, x).argmax(1) == y).mean())
+           for k, (x, y) in splits.items()}
+    print(f"pi0 top-1 accuracy: " + ", ".join(f"{k} {v:.4f}" for k, v in acc.items()))
+    artifacts.save_checkpoint(path, params, artifacts.make_manifest(
+        TASK, seed, dataclasses.asdict(cfg), started, role="pi0", top1=acc,
+        final_loss=float(losses[-1])))
+    return params
+
+
+def train(args: argparse.Namespace) -> None:
+    started = time.time()
+    out = Path(args.out)
+    if args.num_updates < 1 or args.seeds < 1:
+        raise UserError("--num-updates and --seeds must be >= 1")
+    if args.train_logits:
+        fa_logits, fa_labels = data.load_logits_file(args.train_logits, "--train-logits")
+        if args.test_logits:
+            test_logits, _ = data.load_logits_file(args.test_logits, "--test-logits")
+            if test_logits.shape[1] != fa_logits.shape[1]:
+                raise UserError(f"--test-logits has {test_logits.shape[1]} classes but "
+                                f"--train-logits has {fa_logits.shape[1]}: use files of one model")
+        source = {"kind": "logits", "train_logits": str(args.train_logits)}
+    else:
+        if args.test_logits:
+            raise UserError("--test-logits needs --train-logits too (digits needs neither)")
+        splits = data.load_digits_splits()
+        params0 = _digits_pi0(out, args.seed, pi0.Pi0Config(epochs=args.pi0_epochs),
+                              args.retrain_pi0, splits)
+        fa_logits, fa_labels = pi0.pi0_logits(params0, splits["fa"][0]), splits["fa"][1]
+        source = {"kind": "digits"}
+    num_actions = fa_logits.shape[1]
+    cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
+                              learning_rate=args.lr, progress_every=max(1, args.num_updates // 100))
+    spec, qf = task.episode_spec(num_actions), task.fmp2(num_actions)
+    print("FMP-1 has identity E_m and D here: no parameters to train (it is SP by construction)")
+    print(f"training FMP-2 by DQN: {args.seeds} seed(s) vmapped, {cfg.num_updates} updates, "
+          f"{len(fa_labels)} FA-training samples, {num_actions} actions")
+    keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
+    with host_progress(cfg.num_updates, "DQN updates") as tick:
+        run = dqn.make_train(spec, qf, cfg, progress=tick)
+        params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(
+            keys, task.make_samples(fa_logits, fa_labels))
+        params = jax.block_until_ready(params)
+    tail = max(1, cfg.num_updates // 10)
+    train_stats = {"final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),
+                   "final_collect_success": np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
+    manifest = artifacts.make_manifest(
+        TASK, args.seed, dataclasses.asdict(cfg), started, role="fmp2", num_seeds=args.seeds,
+        num_actions=num_actions, source=source, **train_stats)
+    artifacts.save_checkpoint(out / "fmp2.msgpack", params, manifest)
+    artifacts.atomic_write_json(out / "manifest.json", manifest)
+    print(f"wrote {out}/fmp2.msgpack and manifest.json in {time.time() - started:.1f} s")
+
+
+def _load_run(ckpt: Path, test_logits_path: str | None):
+    """Test samples, FMP-2 params [S, ...] and the run manifest from a checkpoint folder."""
+    mpath = ckpt / "manifest.json"
+    if not mpath.is_file():
+        raise UserError(f"--checkpoints {ckpt}: no manifest.json; run "
+                        f"`python train.py --task {TASK} --out {ckpt}` first")
+    try:
+        manifest = json.loads(mpath.read_text())
+        num_actions, num_seeds = int(manifest["num_actions"]), int(manifest["num_seeds"])
+        kind = manifest["source"]["kind"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc}); "
+                        f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
+    if kind == "logits":
+        if not test_logits_path:
+            raise UserError(f"--checkpoints {ckpt} was trained from logits files: "
+                            "pass --test-logits FILE.npz")
+        logits, labels = data.load_logits_file(test_logits_path, "--test-logits")
+        split = str(test_logits_path)
+    else:
+        splits = data.load_digits_splits()
+        template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["test"][0][:1])["params"]
+        params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", template, TASK)
+        logits, labels = pi0.pi0_logits(params0, splits["test"][0]), splits["test"][1]
+        split = "digits/test"
+    if logits.shape[1] != num_actions:
+        raise UserError(f"--test-logits has {logits.shape[1]} classes but the checkpoint was "
+                        f"trained with {num_actions}: use the same model's logits")
+    samples = task.make_samples(logits, labels)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    qf = task.fmp2(num_actions)
+    template = jax.vmap(lambda k: qf.init(k, obs0))(jax.random.split(jax.random.PRNGKey(0),
+                                                                      num_seeds))
+    params, _ = artifacts.load_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
+    return samples, params, manifest, split
+
+
+def evaluate(args: argparse.Namespace) -> None:
+    started = time.time()
+    ckpt = Path(args.checkpoints)
+    samples, fmp2_params, train_manifest, split = _load_run(ckpt, args.test_logits)
+    num_actions = samples["obs"]["prior"].shape[1]
+    spec = task.episode_spec(num_actions)
+    num_seeds = jax.tree_util.tree_leaves(fmp2_params)[0].shape[0]
+    methods = {
+        "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
+        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
+        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+        "FMP-1": evaluation.Method(policies.greedy_policy(task.fmp1(num_actions)), {}, False, 1),
+        "FMP-2": evaluation.Method(policies.greedy_policy(task.fmp2(num_actions)), fmp2_params,
+                                   True, num_seeds),
+    }
+    key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
+    rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
+    summaries = evaluation.summarize_methods(rollouts, key_boot)
+    n_pass = np.asarray(samples["assess"]["passed"]).sum(1)
+    summaries["RE"]["tsr_analytic"] = float(
+        metrics.re_pass_probability(n_pass, num_actions, spec.max_trials).mean())
+    top = np.argsort(-np.asarray(samples["obs"]["prior"]), axis=1)[:, : spec.max_trials]
+    labels = np.asarray(samples["assess"]["passed"]).argmax(1)
+    pi0_stats = {"top1": float((top[:, 0] == labels).mean()),
+                 f"top{spec.max_trials}": float((top == labels[:, None]).any(1).mean())}
+    results = {
+        "task": TASK, "split": split, "num_samples": int(len(labels)),
+        "num_actions": int(num_actions), "max_trials": spec.max_trials,
+        "methods": {k: summaries[k] for k in ORDER}, "pi0": pi0_stats,
+        "manifest": artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
+                                            started, checkpoints=str(ckpt),
+                                            trained_with=train_manifest),
+    }
+    print(f"Sequential classification, {split}: {len(labels)} samples, {num_actions} actions, "
+          f"T={spec.max_trials}; pi0 top-1 {pi0_stats['top1']:.4f}, "
+          f"top-{spec.max_trials} {pi0_stats[f'top{spec.max_trials}']:.4f}")
+    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_I))
+    print(f"RE analytic tsr (1 - C(A-1,T)/C(A,T)): {100 * summaries['RE']['tsr_analytic']:.2f}%")
+    out = Path(args.out)
+    artifacts.atomic_write_json(out / "results.json", results)
+    print(f"wrote {out / 'results.json'}")
