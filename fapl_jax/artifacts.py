@@ -37,6 +37,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; shipped artifacts must be readable
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -91,6 +92,21 @@ def save_checkpoint(path: str | os.PathLike, params: Any, manifest: dict) -> str
         {"schema": CHECKPOINT_SCHEMA, "manifest": json.dumps(manifest), "params": state})
     atomic_write_bytes(path, blob)
     return hashlib.sha256(blob).hexdigest()
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def verify_files(folder: str | os.PathLike, hashes: dict[str, str], fix: str) -> None:
+    """Check that each ``folder/name`` exists and has the sha256 a manifest recorded."""
+    for name, want in hashes.items():
+        path = Path(folder) / name
+        if not path.is_file():
+            raise UserError(f"{path} is listed in the manifest but missing: {fix}")
+        if file_sha256(path) != want:
+            raise UserError(f"{path} does not match the sha256 in its manifest (changed or "
+                            f"half-written): {fix}")
 
 
 def _shape_mismatches(template: Any, loaded: Any) -> list[str]:

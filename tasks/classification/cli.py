@@ -46,10 +46,14 @@ def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits)
     template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"]
     want = {"seed": seed, "pi0": dataclasses.asdict(cfg)}
     if path.is_file() and not retrain:
-        params, manifest = artifacts.load_checkpoint(path, template, TASK)
-        if {"seed": manifest["seed"], "pi0": manifest["config"]} == want:
-            print(f"reusing pi0 from {path}")
-            return params
+        try:
+            params, manifest = artifacts.load_checkpoint(path, template, TASK)
+        except UserError as exc:
+            print(f"not reusing pi0: {exc}")
+        else:
+            if {"seed": manifest["seed"], "pi0": manifest["config"]} == want:
+                print(f"reusing pi0 from {path}")
+                return params
     started = time.time()
     print(f"training pi0 (DigitsCNN, {cfg.epochs} epochs) on {len(splits['pi0'][1])} images")
     params, losses = pi0.train_pi0(jax.random.PRNGKey(seed), *splits["pi0"], cfg)
@@ -102,8 +106,10 @@ def train(args: argparse.Namespace) -> None:
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, role="fmp2", num_seeds=args.seeds,
         num_actions=num_actions, source=source, **train_stats)
-    artifacts.save_checkpoint(out / "fmp2.msgpack", params, manifest)
-    artifacts.atomic_write_json(out / "manifest.json", manifest)
+    files = {"fmp2.msgpack": artifacts.save_checkpoint(out / "fmp2.msgpack", params, manifest)}
+    if source["kind"] == "digits":
+        files["pi0.msgpack"] = artifacts.file_sha256(out / "pi0.msgpack")
+    artifacts.atomic_write_json(out / "manifest.json", manifest | {"files": files})
     print(f"wrote {out}/fmp2.msgpack and manifest.json in {time.time() - started:.1f} s")
 
 
@@ -116,10 +122,15 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
     try:
         manifest = json.loads(mpath.read_text())
         num_actions, num_seeds = int(manifest["num_actions"]), int(manifest["num_seeds"])
-        kind = manifest["source"]["kind"]
+        kind, files, made_for = manifest["source"]["kind"], dict(manifest["files"]), manifest["task"]
     except (ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc}); "
+        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
                         f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
+    if made_for != TASK:
+        raise UserError(f"--checkpoints {ckpt} holds {made_for!r} checkpoints, not {TASK!r}: "
+                        f"pass a folder written by `python train.py --task {TASK}`")
+    artifacts.verify_files(ckpt, files,
+                           f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
     if kind == "logits":
         if not test_logits_path:
             raise UserError(f"--checkpoints {ckpt} was trained from logits files: "
