@@ -50,11 +50,21 @@ class Policy(NamedTuple):
     """``select(params, obs, memory, tried, carry, key) -> (action, carry)`` and ``init_carry()``.
 
     ``select`` must never return an action with ``tried[action]`` set while an untried action
-    remains; the first trial is the one where ``tried`` is all False.
+    remains; the first trial is the one where ``tried`` is all False. A policy that never
+    reads ``key`` sets ``stochastic=False``: rollouts then skip generating per-trial keys
+    (threefry on CPU costs more than a table episode itself).
     """
 
     select: Callable[..., tuple[Array, Any]]
     init_carry: Callable[[], Any]
+    stochastic: bool = True
+
+
+def _trial_keys(policy: Policy, key: Array, num: int) -> Array:
+    """``num`` keys from ``key``, or copies of it when the policy ignores keys."""
+    if policy.stochastic:
+        return jax.random.split(key, num)
+    return jnp.broadcast_to(key, (num, *key.shape))
 
 
 def reset(spec: EpisodeSpec, obs: dict, carry: Any) -> EpisodeState:
@@ -78,8 +88,7 @@ def step(spec: EpisodeSpec, assess_data: Any, state: EpisodeState, action: Array
     passed, cost = spec.assess(assess_data, action)
     passed = passed & live
     failed = live & ~passed
-    memory = jnp.where(failed, record_failure(spec.memory, state.memory, spec.footprint(action)),
-                       state.memory)
+    memory = record_failure(spec.memory, state.memory, spec.footprint(action) & failed)
     tried = state.tried | (live & (jnp.arange(spec.num_actions) == action))
     t = state.t + live.astype(jnp.int32)
     new_state = EpisodeState(
@@ -113,14 +122,14 @@ def rollout(spec: EpisodeSpec, policy: Policy, params: Any, sample: dict,
         action, carry = policy.select(params, obs, state.memory, state.tried, state.carry, key)
         return step(spec, sample["assess"], state, action, carry)
 
-    return jax.lax.scan(body, state, jax.random.split(key, spec.max_trials))
+    return jax.lax.scan(body, state, _trial_keys(policy, key, spec.max_trials))
 
 
 def batch_rollout(spec: EpisodeSpec, policy: Policy, params: Any, samples: dict,
                   key: Array) -> tuple[EpisodeState, StepRecord]:
     """``rollout`` vmapped over samples [N, ...]; one key per sample is split from ``key``."""
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-    keys = jax.random.split(key, n)
+    keys = _trial_keys(policy, key, n)
     return jax.vmap(lambda s, k: rollout(spec, policy, params, s, k))(samples, keys)
 
 
@@ -140,8 +149,7 @@ def replay_memory(spec: EpisodeSpec, sample: dict, actions: Array,
         action, is_live = inp
         passed, _ = spec.assess(sample["assess"], action)
         failed = is_live & ~passed
-        memory = jnp.where(failed, record_failure(spec.memory, memory, spec.footprint(action)),
-                           memory)
+        memory = record_failure(spec.memory, memory, spec.footprint(action) & failed)
         tried = tried | (is_live & (jnp.arange(spec.num_actions) == action))
         return (memory, tried), (memory, tried)
 

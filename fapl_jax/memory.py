@@ -22,10 +22,14 @@ def init_memory(kind: str, prior_logits: Array) -> Array:
 
 
 def record_failure(kind: str, memory: Array, footprint: Array) -> Array:
-    """Zero the footprint of a failed action. memory: [A] float, footprint: [A] bool."""
+    """Zero the footprint of a failed action. memory: [A] float, footprint: [A] bool.
+
+    An all-False footprint leaves the memory unchanged (up to renormalization).
+    """
     memory = jnp.where(footprint, 0.0, memory)
     if kind == "normalized":
         total = memory.sum()
-        # Everything eliminated: keep zeros rather than divide by zero.
-        memory = jnp.where(total > 0, memory / jnp.where(total > 0, total, 1.0), memory)
+        # Renormalize only after a real failure; everything eliminated keeps its zeros.
+        renorm = footprint.any() & (total > 0)
+        memory = jnp.where(renorm, memory / jnp.where(renorm, total, 1.0), memory)
     return memory

@@ -27,16 +27,16 @@ def random_untried(key: Array, tried: Array) -> Array:
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
 
 
-def _stateless(select_fn: Callable[..., Array]) -> Policy:
+def _stateless(select_fn: Callable[..., Array], stochastic: bool) -> Policy:
     def select(params, obs, memory, tried, carry, key):
         return select_fn(params, obs, memory, tried, key), carry
 
-    return Policy(select=select, init_carry=lambda: ())
+    return Policy(select=select, init_carry=lambda: (), stochastic=stochastic)
 
 
 def random_exploration() -> Policy:
     """RE: uniform among untried actions at every trial."""
-    return _stateless(lambda params, obs, memory, tried, key: random_untried(key, tried))
+    return _stateless(lambda params, obs, memory, tried, key: random_untried(key, tried), True)
 
 
 def learned_then_random() -> Policy:
@@ -46,12 +46,13 @@ def learned_then_random() -> Policy:
         first = ~tried.any()
         return jnp.where(first, masked_argmax(obs["prior"], tried), random_untried(key, tried))
 
-    return _stateless(select)
+    return _stateless(select, True)
 
 
 def sorting_policy() -> Policy:
     """SP (process of elimination, Eq. 2): argmax of pi0(o) over the untried actions."""
-    return _stateless(lambda params, obs, memory, tried, key: masked_argmax(obs["prior"], tried))
+    return _stateless(lambda params, obs, memory, tried, key: masked_argmax(obs["prior"], tried),
+                     False)
 
 
 def eliminating_policy() -> Policy:
@@ -67,7 +68,7 @@ def eliminating_policy() -> Policy:
         ruled_out = jnp.where(ruled_out.all(), tried, ruled_out)
         return masked_argmax(obs["prior"], ruled_out)
 
-    return _stateless(select)
+    return _stateless(select, False)
 
 
 class QFunction(NamedTuple):
@@ -104,7 +105,7 @@ def greedy_policy(qf: QFunction) -> Policy:
         q, carry = qf.apply(params, obs, memory, ~tried.any(), carry)
         return masked_argmax(q, tried), carry
 
-    return Policy(select=select, init_carry=qf.init_carry)
+    return Policy(select=select, init_carry=qf.init_carry, stochastic=False)
 
 
 def epsilon_greedy_policy(qf: QFunction) -> Policy:
