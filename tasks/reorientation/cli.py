@@ -1,0 +1,217 @@
+"""train/evaluate commands for object reorientation (paper Table III)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from fapl_jax import artifacts, dqn, evaluation, policies
+from fapl_jax.episode import Policy
+from fapl_jax.errors import UserError
+from fapl_jax.progress import host_progress
+from tasks.reorientation import learning, task
+
+TASK = "reorientation"
+SHIPPED = learning.REPO / "data" / "reorientation" / "checkpoints"
+PAPER_TABLE_III = {"RE": (77.50, 3.07, 2.18), "LPRE": (79.33, 3.48, 1.90),
+                   "SP": (81.64, 3.25, 2.05), "FMP-1": (86.96, 3.91, 1.77),
+                   "FMP-2": (89.37, 4.55, 1.61)}
+ORDER = ["RE", "LPRE", "SP", "FMP-1", "FMP-2", "Oracle"]
+QFS = {"fmp1": task.fmp1, "fmp2": task.fmp2}
+
+
+def add_train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="runs/reorientation", help="checkpoint folder to write")
+    p.add_argument("--tables", default=str(learning.TABLES), help="folder with train/test.npz")
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
+    p.add_argument("--pi0-epochs", type=int, default=task.Pi0Config().epochs)
+    p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
+    p.add_argument("--max-train-samples", type=int, default=0, help="use the first N (0 = all)")
+
+
+def add_evaluate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoints", default=str(SHIPPED), help="folder written by train.py")
+    p.add_argument("--tables", default=str(learning.TABLES), help="folder with test.npz")
+    p.add_argument("--out", default="runs/reorientation/eval", help="folder for results.json")
+    p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for RE and LPRE")
+    p.add_argument("--case", type=int, help="test sample to draw (with --plot)")
+    p.add_argument("--plot", help="folder for the Fig. 5-style PNG of --case")
+
+
+def _subset(table: dict, n: int) -> dict:
+    return table if n <= 0 else {k: v[:n] for k, v in table.items()}
+
+
+def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
+    """Train pi0 by BC, or reuse OUT/pi0.msgpack made with the same config and tables."""
+    path = out / "pi0.msgpack"
+    cfg = task.Pi0Config(epochs=args.pi0_epochs)
+    want = {"seed": args.seed, "config": dataclasses.asdict(cfg),
+            "num_train": int(len(table["index"])), "c_ref": c_ref}
+    if path.is_file() and not args.retrain_pi0:
+        try:
+            params, man = artifacts.load_checkpoint(path, learning.pi0_template(geo), TASK)
+        except UserError as exc:
+            print(f"not reusing pi0: {exc}")
+        else:
+            if {k: man.get(k) for k in want} == want:
+                print(f"reusing pi0 from {path}")
+                return params, man
+    started = time.time()
+    print(f"behaviour cloning pi0 on {want['num_train']} samples x 25 candidates, "
+          f"{cfg.epochs} epochs")
+    with host_progress(cfg.epochs, "pi0 epochs") as tick:
+        params, losses = learning.train_pi0(jax.random.PRNGKey(args.seed), geo, table, c_ref,
+                                            cfg, tick)
+    top1 = learning.pi0_top1_pass(test_samples_fn(params))
+    print(f"pi0: final BC loss {losses[-1]:.4f}; held-out (test) top-1 candidate passes "
+          f"{100 * top1:.2f}%")
+    man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
+                                  role="pi0", num_train=want["num_train"], c_ref=c_ref,
+                                  bc_loss=losses.tolist(), test_top1_pass=top1)
+    artifacts.save_checkpoint(path, params, man)
+    return params, man
+
+
+def train(args: argparse.Namespace) -> None:
+    started = time.time()
+    out = Path(args.out)
+    if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
+        raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
+    table, tmanifest = learning.load_tables(args.tables, "train")
+    test, _ = learning.load_tables(args.tables, "test")
+    table = _subset(table, args.max_train_samples)
+    geo = learning.load_geometry(tmanifest)
+    c_ref = task.reference_cost(table["passed"], table["cost"])
+    params0, pi0_man = _pi0(out, args, geo, table, c_ref,
+                            lambda p: learning.engine_samples(p, geo, test))
+    samples = learning.engine_samples(params0, geo, table)
+    spec = task.episode_spec(c_ref)
+    cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
+                              progress_every=max(1, args.num_updates // 100))
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    files, stats = {}, {}
+    for name, make in QFS.items():
+        qf = make()
+        init = task.fmp1_init_from_pi0(qf, params0, obs0) if name == "fmp1" else None
+        t0 = time.time()
+        print(f"training {name.upper()} by DQN: {args.seeds} seed(s) vmapped, "
+              f"{cfg.num_updates} updates")
+        with host_progress(cfg.num_updates, f"{name} DQN updates") as tick:
+            run = dqn.make_train(spec, qf, cfg, init_params=init, progress=tick)
+            keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
+            params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(keys, samples)
+            params = jax.block_until_ready(params)
+        tail = max(1, cfg.num_updates // 10)
+        stats[name] = {"wall_time_s": round(time.time() - t0, 1),
+                       "final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),
+                       "final_collect_success":
+                           np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
+        man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
+                                      role=name, num_seeds=args.seeds, **stats[name])
+        files[f"{name}.msgpack"] = artifacts.save_checkpoint(out / f"{name}.msgpack", params, man)
+        print(f"{name}: {stats[name]['wall_time_s']} s")
+    files["pi0.msgpack"] = artifacts.file_sha256(out / "pi0.msgpack")
+    manifest = artifacts.make_manifest(
+        TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
+        num_train=int(len(table["index"])), tables=str(args.tables),
+        tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
+        pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
+        dqn=stats, files=files)
+    artifacts.atomic_write_json(out / "manifest.json", manifest)
+    print(f"wrote {out} in {time.time() - started:.1f} s")
+
+
+def oracle_policy() -> Policy:
+    """The ceiling: the cheapest passing candidate first (reads obs["oracle"] = 1/cost)."""
+    return Policy(select=lambda params, obs, memory, tried, carry, key:
+                  (policies.masked_argmax(obs["oracle"], tried), carry),
+                  init_carry=lambda: (), stochastic=False)
+
+
+def _load_run(ckpt: Path, tables: str):
+    mpath = ckpt / "manifest.json"
+    fix = f"rebuild with `python train.py --task {TASK} --out {ckpt}`"
+    if not mpath.is_file():
+        raise UserError(f"--checkpoints {ckpt}: no manifest.json; {fix}")
+    try:
+        manifest = json.loads(mpath.read_text())
+        made_for, c_ref = manifest["task"], float(manifest["c_ref"])
+        num_seeds, files = int(manifest["num_seeds"]), dict(manifest["files"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); {fix}")
+    if made_for != TASK:
+        raise UserError(f"--checkpoints {ckpt} holds {made_for!r} checkpoints, not {TASK!r}: "
+                        f"pass a folder written by `python train.py --task {TASK}`")
+    artifacts.verify_files(ckpt, files, fix)
+    test, tmanifest = learning.load_tables(tables, "test")
+    geo = learning.load_geometry(tmanifest)
+    params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo), TASK)
+    samples = learning.engine_samples(params0, geo, test)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    fa = {}
+    for name, make in QFS.items():
+        template = jax.vmap(lambda k, make=make: make().init(k, obs0))(keys)
+        fa[name], _ = artifacts.load_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
+    return test, samples, fa, manifest, c_ref
+
+
+def evaluate(args: argparse.Namespace) -> None:
+    from tasks.reorientation import analysis
+
+    started = time.time()
+    ckpt = Path(args.checkpoints)
+    test, samples, fa, train_manifest, c_ref = _load_run(ckpt, args.tables)
+    spec = task.episode_spec(c_ref)
+    num_seeds = jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0]
+    methods = {
+        "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
+        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
+        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+        "FMP-1": evaluation.Method(policies.greedy_policy(task.fmp1()), fa["fmp1"], True,
+                                   num_seeds),
+        "FMP-2": evaluation.Method(policies.greedy_policy(task.fmp2()), fa["fmp2"], True,
+                                   num_seeds),
+        "Oracle": evaluation.Method(oracle_policy(), None, False, 1),
+    }
+    key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
+    rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
+    summaries = evaluation.summarize_methods(rollouts, key_boot)
+    corr = analysis.candidate_correlation(samples)
+    claim = analysis.claim_vs_sp(summaries)
+    n = int(len(test["index"]))
+    results = {
+        "task": TASK, "split": "test", "num_samples": n, "num_actions": task.NUM_CANDIDATES,
+        "max_trials": spec.max_trials, "methods": {k: summaries[k] for k in ORDER},
+        "pi0": {"top1_pass": learning.pi0_top1_pass(samples)}, "correlation": corr,
+        "claim_fmp_beat_sp": claim, "c_ref": c_ref,
+        "manifest": artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
+                                            started, checkpoints=str(ckpt),
+                                            trained_with=train_manifest),
+    }
+    print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
+          f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
+          f"{num_seeds} training seeds")
+    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_III, with_pc=True)
+          .replace("paper tsr/tns", "paper tsr/100pc/tns"))
+    print(analysis.format_claim(claim))
+    print(analysis.format_correlation(corr))
+    out = Path(args.out)
+    artifacts.atomic_write_json(out / "results.json", results)
+    print(f"wrote {out / 'results.json'}")
+    if args.case is not None or args.plot:
+        if args.case is None or not args.plot:
+            raise UserError("--case I and --plot DIR go together")
+        if not 0 <= args.case < n:
+            raise UserError(f"--case {args.case}: pick a test sample in [0, {n - 1}]")
+        from tasks.reorientation import plots
+
+        path = plots.plot_case(Path(args.plot), args.case, samples, fa, test)
+        print(f"wrote {path}")

@@ -1,0 +1,77 @@
+"""The reorientation learning pipeline: tables -> clouds -> pi0 (BC) -> cached E_o -> samples."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fapl_jax.errors import UserError
+from tasks.reorientation import bc, networks, task
+from tasks.reorientation.pointclouds import object_points, sample_poses
+
+REPO = Path(__file__).resolve().parents[2]
+TABLES = REPO / "data" / "reorientation" / "tables"
+
+
+def load_tables(folder: str | Path, split: str) -> tuple[dict, dict]:
+    """A validated table split and the tables' manifest (one-line UserError otherwise)."""
+    from tasks.reorientation.tables import TableError, load_split
+
+    try:
+        return load_split(split, str(folder))
+    except TableError as exc:
+        raise UserError(f"--tables {folder}: {exc}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Geometry:
+    """Object-frame clouds [O, P, 3] and their sampling-and-grouping indices."""
+
+    points: np.ndarray
+    groups: dict
+
+
+def load_geometry(manifest: dict) -> Geometry:
+    """Clouds of the objects the tables were generated with (built-in set, hash-checked)."""
+    from tasks.reorientation.objects import get_objects, object_set_hash
+
+    source = manifest.get("objects_source", "")
+    objects = get_objects(None if str(source).startswith("built-in") else source)
+    if object_set_hash(objects) != manifest.get("object_set_hash"):
+        raise UserError("the reorientation tables were generated from other object meshes than "
+                        f"{source!r} gives now: regenerate the tables or restore the meshes")
+    pts = object_points([o.mesh for o in objects])
+    return Geometry(points=pts, groups=networks.grouping_indices(pts))
+
+
+def rewards(table: dict, c_ref: float) -> np.ndarray:
+    """BC target [N, 25]: the one-trial reward of every candidate."""
+    return task.trial_reward(table["passed"], table["cost"], c_ref)
+
+
+def train_pi0(key, geo: Geometry, table: dict, c_ref: float, cfg: task.Pi0Config,
+              progress=None):
+    return bc.train_pi0(key, geo.points, geo.groups, table["object_id"].astype(np.int32),
+                        sample_poses(table), rewards(table, c_ref), cfg, progress)
+
+
+def engine_samples(params: dict, geo: Geometry, table: dict) -> dict:
+    """Engine samples with pi0 scores and cached E_o(o) for a table split."""
+    prior, feats = bc.encode_all(params, geo.points, geo.groups,
+                                 table["object_id"].astype(np.int32), sample_poses(table))
+    return task.make_samples(prior, feats, table["passed"], table["cost"])
+
+
+def pi0_template(geo: Geometry) -> dict:
+    return bc.init_pi0(jax.random.PRNGKey(0), jnp.asarray(geo.points),
+                       jax.tree_util.tree_map(jnp.asarray, geo.groups))
+
+
+def pi0_top1_pass(samples: dict) -> float:
+    """Fraction of samples whose pi0 argmax candidate passes."""
+    a = np.asarray(samples["obs"]["prior"]).argmax(1)
+    return float(np.asarray(samples["assess"]["passed"])[np.arange(len(a)), a].mean())
