@@ -80,9 +80,9 @@ def encode_all(params, points, groups, object_id, poses,
     """pi0 scores [N, 25] and frozen E_o(o) embeddings [N, 25, D] for every sample."""
     points, groups = jnp.asarray(points), jax.tree_util.tree_map(jnp.asarray, groups)
     n = len(object_id)
-    pad = (-n) % batch
-    oid = jnp.asarray(np.concatenate([object_id, object_id[:pad]]).reshape(-1, batch))
-    pose = jnp.asarray(np.concatenate([poses, poses[:pad]]).reshape(-1, batch, *poses.shape[1:]))
+    idx = np.arange(n + (-n) % batch) % n  # pad the last batch by wrapping around
+    oid = jnp.asarray(object_id[idx].reshape(-1, batch))
+    pose = jnp.asarray(poses[idx].reshape(-1, batch, *poses.shape[1:]))
 
     def one_batch(args):
         o, p = args
