@@ -1,0 +1,472 @@
+"""The self-assessment of one sample: a pure job ``run_sample(seed, i, ...)``.
+
+A sample = an object, an initial and a target placement (different stable poses) for which
+the direct pick-and-place is infeasible, and 25 candidate reorientation placements. Candidate
+``j`` lies at table spot ``j // 5`` with the ``j % 5``-th (stable pose, yaw) combination of the
+sample; combinations are sorted by (pose, yaw) and the spots run along an arc, so neighbouring
+indices are similar placements. Candidate ``j`` passes iff some grasp g1 works at the initial
+placement and at ``j``, some g2 at ``j`` and at the target (pre-grasp, grasp and lift all have a
+collision-free IK solution on one branch, and the straight approach / lift between them is
+collision-free), and the planner finds the four free motions
+
+    home -> pre-grasp(initial, g1)             (object resting at the initial placement)
+    lift(initial, g1) -> lift(j, g1)           (object carried)
+    pre-grasp(j, g1) -> pre-grasp(j, g2)       (object resting at j)
+    lift(j, g2) -> lift(target, g2)            (object carried)
+
+Cost = total joint-space length (rad) of all motions including approach, lift and placing
+segments; inf when the candidate fails. Everything random comes from ``(seed, i)``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import workcell as wc
+from .grasps import PREGRASP, grasp_settings_hash, object_grasps, pose_grasp_ok
+from .kinematics import fk_frames, ik
+from .objects import ObjectModel, object_set_hash
+from .planning import PlannerConfig, PlanStats, interpolate, path_length, plan
+from .stable_poses import stable_poses
+
+NUM_CANDIDATES = 25
+NUM_SPOTS = 5
+COMBOS_PER_SPOT = 5
+LIFT = 0.10                      # lift height above the placement (m)
+MAX_JUMP = 1.2                   # max joint change (rad) between pre-grasp / grasp / lift on one branch
+MAX_G1, MAX_G2 = 3, 3            # grasps tried per side before a candidate fails with NO_PLAN
+MAX_DRAWS = 200                  # draws of (object, placements) before a sample gives up
+
+PASSED, NO_COMMON_GRASP, NO_IK, COLLISION, NO_PLAN, PLACEMENT = range(6)
+REASON_NAMES = {PASSED: "passed", NO_COMMON_GRASP: "no_common_grasp", NO_IK: "no_ik", COLLISION: "collision",
+                NO_PLAN: "no_plan", PLACEMENT: "placement"}
+REASONS = {
+    PASSED: "passed",
+    NO_COMMON_GRASP: "no grasp is usable (approach not from below, gripper clear of the table) at both placements",
+    NO_IK: "a shared grasp exists, but no pre-grasp/grasp/lift has an IK solution on one branch within joint limits",
+    COLLISION: "IK exists, but every branch collides at a pre-grasp/grasp/lift or on the approach/lift",
+    NO_PLAN: "key configurations are fine, but the planner found no collision-free motion within its budget",
+    PLACEMENT: "the placement itself collides with an obstacle",
+}
+
+
+@dataclass
+class ObjectData:
+    """Everything per object that does not depend on a sample (built once per process)."""
+
+    model: ObjectModel
+    checker: wc.MeshChecker
+    S: np.ndarray                # [P, 4, 4] stable poses
+    prob: np.ndarray             # [P]
+    G: np.ndarray                # [Gn, 4, 4] grasps (TCP in object frame)
+    pose_ok: np.ndarray          # [P, Gn] bool: usable at that stable pose whatever x, y, yaw
+
+
+_CACHE: dict[str, ObjectData] = {}
+GRASP_CACHE_DIR: str | None = None     # set by the generator: grasp sets are cached there as npz
+
+
+def _grasps_cached(model: ObjectModel, checker: wc.MeshChecker) -> np.ndarray:
+    """`object_grasps`, read from / written to `GRASP_CACHE_DIR` when set (keyed by geometry + settings)."""
+    if GRASP_CACHE_DIR is None:
+        return object_grasps(model.name, model.mesh, checker)
+    from .tables import atomic_write_bytes
+    key = object_set_hash([model])[:16] + "-" + grasp_settings_hash()[:8]
+    path = os.path.join(GRASP_CACHE_DIR, f"grasps-{model.name}-{key}.npy")
+    if os.path.isfile(path):
+        try:
+            G = np.load(path, allow_pickle=False)
+            if G.ndim == 3 and G.shape[1:] == (4, 4) and len(G) and np.all(np.isfinite(G)):
+                return G
+        except (ValueError, OSError):
+            pass                                   # corrupted cache entry: rebuild it below
+    G = object_grasps(model.name, model.mesh, checker)
+    atomic_write_bytes(path, lambda f: np.save(f, G))
+    return G
+
+
+def object_data(model: ObjectModel) -> ObjectData:
+    """Build (or fetch from the per-process cache) the `ObjectData` of a model."""
+    key = object_set_hash([model])
+    if key not in _CACHE:
+        checker = wc.MeshChecker.build(model.mesh)
+        S, prob = stable_poses(model.mesh)
+        G = _grasps_cached(model, checker)
+        pose_ok = np.stack([pose_grasp_ok(s, G) for s in S])
+        _CACHE[key] = ObjectData(model, checker, S, prob, G, pose_ok)
+    return _CACHE[key]
+
+
+def placement(S: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
+    """World pose ``[4, 4]`` of an object at stable pose ``S`` placed at (x, y) with ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.array([[c, -s, 0, x], [s, c, 0, y], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
+    return T @ S
+
+
+# ------------------------------------------------------------------ key configurations per (placement, grasp)
+@dataclass
+class KeyConfigs:
+    """Per grasp at one placement: ``stage [Gn]`` (0 unusable or not needed, 1 no IK, 2 every branch
+    collides, 3 ok, -1 a branch passed the NumPy checks and awaits FCL), the chosen branch's
+    ``q [Gn, 3, 6]`` (pre-grasp, grasp, lift), every branch ``qs [Gn, 3, 8, 6]``, the branches
+    still possible ``alive [Gn, 8]`` and the preference order ``order [Gn, 8]``."""
+
+    stage: np.ndarray
+    q: np.ndarray
+    qs: np.ndarray
+    alive: np.ndarray
+    order: np.ndarray
+    numpy_ok: np.ndarray         # [Gn, 8] branches that passed the NumPy checks
+
+
+def _tcp_poses(W: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Pre-grasp, grasp and lift TCP poses ``[Gn, 3, 4, 4]`` for grasps ``G`` at placement ``W``."""
+    grasp = W @ G
+    pre = grasp.copy()
+    pre[:, :3, 3] -= PREGRASP * grasp[:, :3, 2]
+    lift = grasp.copy()
+    lift[:, 2, 3] += LIFT
+    return np.stack([pre, grasp, lift], axis=1)
+
+
+def key_configs(od: ObjectData, W: np.ndarray, pose: int, need: np.ndarray | None = None) -> KeyConfigs:
+    """IK and the NumPy collision checks for the grasps ``need [Gn] bool`` (default: all usable) at
+    placement ``W`` (stable pose ``pose``). Branches are tried in order of the pre-grasp's distance
+    to home, in batched rounds, until each grasp has a branch that passes or none is left."""
+    Gn = len(od.G)
+    need = od.pose_ok[pose] if need is None else (need & od.pose_ok[pose])
+    use = np.flatnonzero(need)                                         # IK only where the grasp is needed
+    stage = np.where(need, 1, 0)
+    qs = np.zeros((Gn, 3, 8, 6))
+    ok = np.zeros((Gn, 3, 8), bool)
+    if len(use):
+        qu, oku = ik((_tcp_poses(W, od.G[use]) @ wc.T_TCP_FLANGE).reshape(-1, 4, 4))
+        qs[use], ok[use] = qu.reshape(len(use), 3, 8, 6), oku.reshape(len(use), 3, 8)
+    alive = ok.all(axis=1)
+    alive &= np.max(np.abs(qs[:, 0] - qs[:, 1]), -1) < MAX_JUMP
+    alive &= np.max(np.abs(qs[:, 2] - qs[:, 1]), -1) < MAX_JUMP
+    alive &= need[:, None]
+    stage = np.where(alive.any(1), 2, stage)
+    order = np.argsort(np.linalg.norm(qs[:, 0] - wc.HOME, axis=-1), axis=1, kind="stable")
+    numpy_ok = np.zeros((Gn, 8), bool)
+    todo = np.flatnonzero(alive.any(1))
+    while len(todo):
+        # first alive branch of each grasp still to do, in preference order
+        ranked = np.take_along_axis(alive[todo], order[todo], axis=1)
+        b = order[todo, np.argmax(ranked, axis=1)]
+        hit = _key_config_hits(qs[todo, :, b])
+        numpy_ok[todo[~hit], b[~hit]] = True
+        alive[todo[hit], b[hit]] = False
+        todo = todo[hit]
+        todo = todo[alive[todo].any(1)]
+    stage = np.where(numpy_ok.any(1), -1, stage)
+    return KeyConfigs(stage, np.zeros((Gn, 3, 6)), qs, alive, order, numpy_ok)
+
+
+def _key_config_hits(q3: np.ndarray) -> np.ndarray:
+    """NumPy checks of branches ``q3 [B, 3, 6]``: pre-grasp and lift against everything, the grasp
+    configuration with the gripper exempt from the table (its table clearance is exact, per pose)."""
+    n = len(q3)
+    hit = wc.robot_env_collision(np.concatenate([q3[:, 0], q3[:, 2]]))
+    return hit[:n] | hit[n:] | _grasp_config_hits(q3[:, 1])
+
+
+def _grasp_config_hits(q: np.ndarray) -> np.ndarray:
+    """Grasp configurations: arm + gripper vs obstacles, arm (not gripper) vs table and itself ``[B]``."""
+    c = wc.robot_spheres(q)
+    hit = wc.spheres_vs_boxes(c, wc.SPHERE_RADII, wc.ENV_BOXES[1:])
+    arm = c[:, : wc.NUM_ARM_SPHERES]
+    hit |= wc.spheres_vs_boxes(arm, wc.SPHERE_RADII[: wc.NUM_ARM_SPHERES], wc.ENV_BOXES[:1])
+    return hit | wc.robot_env_collision(q, boxes=wc.ENV_BOXES[:0])
+
+
+def _validity(mesh_hits):
+    """A batched validity ``q [B, 6] -> [B]``: the NumPy sphere checks, then ``mesh_hits(q, F, c)``
+    (FCL, with FK frames ``F`` and sphere centres ``c``) on the states that passed them."""
+    def valid(q: np.ndarray) -> np.ndarray:
+        F = fk_frames(q)
+        c = wc.robot_spheres(q, F)
+        ok = ~wc.robot_env_collision(q, F, centres=c)
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            ok[idx] = ~mesh_hits(q[idx], F[idx], c[idx])
+        return ok
+    return valid
+
+
+def _free_valid(od: ObjectData, W: np.ndarray):
+    """Validity of free motions (gripper empty) with the object resting at ``W``."""
+    return _validity(lambda q, F, c: od.checker.arm_hits_object(q, W, gripper=True, frames=F, centres=c))
+
+
+def _carry_valid(od: ObjectData, g: int, table: bool = True):
+    """Validity of motions carrying the object by grasp ``g``."""
+    return _validity(lambda q, F, c: od.checker.carried_hits(q, od.G[g], frames=F, table=table, centres=c))
+
+
+def _approach_ok(od: ObjectData, W: np.ndarray, g: int, qg: np.ndarray) -> bool:
+    """FCL checks of one branch ``qg [3, 6]``: arm vs resting object at pre-grasp and on the approach,
+    the gripper vs object at the pre-grasp, the carried object at the lift and on the lift."""
+    appr = interpolate(qg[0], qg[1])
+    if _grasp_config_hits(appr).any():
+        return False
+    if od.checker.arm_hits_object(appr[:1], W, gripper=True).any():
+        return False
+    if od.checker.arm_hits_object(appr[1:], W, gripper=False).any():
+        return False
+    lift = interpolate(qg[1], qg[2])[1:]
+    if _grasp_config_hits(lift).any():
+        return False
+    return not od.checker.carried_hits(lift[-1:], od.G[g], table=True).any() and \
+        not od.checker.carried_hits(lift, od.G[g], table=False).any()
+
+
+def resolve(od: ObjectData, kc: KeyConfigs, W: np.ndarray, g: int) -> bool:
+    """Finish the checks of grasp ``g`` at a placement (FCL, lazily; the first good branch is kept)."""
+    if kc.stage[g] != -1:
+        return kc.stage[g] == 3
+    for b in kc.order[g]:
+        if not kc.alive[g, b]:
+            continue
+        if not kc.numpy_ok[g, b] and _key_config_hits(kc.qs[g, :, b][None])[0]:
+            kc.alive[g, b] = False
+            continue
+        if _approach_ok(od, W, g, kc.qs[g, :, b]):
+            kc.stage[g], kc.q[g] = 3, kc.qs[g, :, b]
+            return True
+        kc.alive[g, b] = False
+    kc.stage[g] = 2
+    return False
+
+
+def _segments_length(q: np.ndarray) -> float:
+    """Length of pre-grasp -> grasp -> lift ``q [3, 6]``."""
+    return float(np.linalg.norm(q[1] - q[0]) + np.linalg.norm(q[2] - q[1]))
+
+
+# ------------------------------------------------------------------ one sample
+@dataclass
+class Sample:
+    """Result of one job (arrays per candidate have length 25)."""
+
+    object_id: int
+    init_pose: int
+    target_pose: int
+    initial: np.ndarray          # [4, 4]
+    target: np.ndarray           # [4, 4]
+    cand_pose_idx: np.ndarray    # [25] int
+    cand_yaw: np.ndarray         # [25]
+    candidate: np.ndarray        # [25, 4, 4]
+    passed: np.ndarray           # [25] bool
+    cost: np.ndarray             # [25] float (inf where failed)
+    reason: np.ndarray           # [25] int
+    grasp1: np.ndarray           # [25] int (-1 where failed)
+    grasp2: np.ndarray           # [25] int
+    direct_passed: bool
+    direct_reason: int
+    draws: int                   # draws rejected (direct feasible / colliding) + 1
+    stats: PlanStats
+    seconds: float               # CPU seconds of the job
+    index: int = -1
+
+
+class _Job:
+    """Planning context of one sample: caches of key configurations and motions, query seeds."""
+
+    def __init__(self, od: ObjectData, seed: int, index: int, planner_seed: int, cfg: PlannerConfig):
+        self.od, self.cfg, self.stats = od, cfg, PlanStats()
+        self.base_seed = zlib.crc32(np.array([seed, index, planner_seed], np.int64).tobytes())
+        self.nquery = 0
+        self.kc: dict = {}
+        self.motions: dict = {}
+        self.init_pose = self.target_pose = -1
+
+    def keys(self, name, W, pose) -> KeyConfigs:
+        """Key configurations of a placement; a candidate only needs the grasps it can share with
+        the initial or the target pose."""
+        if name not in self.kc:
+            need = None
+            if name[0] == "cand":
+                need = self.od.pose_ok[self.init_pose] | self.od.pose_ok[self.target_pose]
+            self.kc[name] = key_configs(self.od, W, pose, need)
+        return self.kc[name]
+
+    def motion(self, key, valid, q0, q1) -> float:
+        """Planned length (inf if no plan) of a cached motion ``key``."""
+        if key not in self.motions:
+            self.nquery += 1
+            qseed = zlib.crc32(np.array([self.base_seed, self.nquery], np.int64).tobytes())
+            path = plan(valid, q0, q1, qseed, self.cfg, self.stats)
+            self.motions[key] = np.inf if path is None else path_length(path)
+        return self.motions[key]
+
+
+def _usable(job: _Job, a: tuple, b: tuple) -> tuple[np.ndarray, int]:
+    """Grasps that pass all key-configuration checks at placements ``a`` and ``b`` (each (name, W, pose)),
+    ordered by joint distance, and the failure reason if there is none."""
+    od = job.od
+    both = od.pose_ok[a[2]] & od.pose_ok[b[2]]
+    if not both.any():
+        return np.zeros(0, int), NO_COMMON_GRASP
+    ka, kb = job.keys(*a), job.keys(*b)
+    reach = (ka.stage != 1) & (ka.stage != 0) & (kb.stage != 1) & (kb.stage != 0)
+    if not reach.any():
+        return np.zeros(0, int), NO_IK
+    pending = np.flatnonzero(both & (ka.stage != 2) & (kb.stage != 2))
+    if not len(pending):
+        return np.zeros(0, int), COLLISION
+    # order by the distance between the preferred candidate branches' lift configurations
+    qa = ka.qs[pending, 2, np.argmax(ka.numpy_ok[pending], axis=1)]
+    qb = kb.qs[pending, 2, np.argmax(kb.numpy_ok[pending], axis=1)]
+    pending = pending[np.argsort(np.linalg.norm(qa - qb, axis=-1), kind="stable")]
+    good = []
+    for g in pending:
+        if resolve(od, ka, a[1], g) and resolve(od, kb, b[1], g):
+            good.append(g)
+            if len(good) >= max(MAX_G1, MAX_G2):
+                break
+    if not good:
+        return np.zeros(0, int), COLLISION
+    good = np.array(good)
+    d = np.linalg.norm(ka.q[good, 2] - kb.q[good, 2], axis=-1)
+    return good[np.argsort(d, kind="stable")], PASSED
+
+
+def _pick_place(job: _Job, src: tuple, dst: tuple, g: int, start_key, start_q) -> float:
+    """Length of start -> pre(src) -> grasp -> lift -> carry -> lift(dst) -> place at dst with grasp ``g``."""
+    od = job.od
+    ks, kd = job.keys(*src), job.keys(*dst)
+    a = job.motion((start_key, ("pre", src[0], g)), _free_valid(od, src[1]), start_q, ks.q[g, 0])
+    if not np.isfinite(a):
+        return np.inf
+    c = job.motion((("lift", src[0], g), ("lift", dst[0], g)), _carry_valid(od, g), ks.q[g, 2], kd.q[g, 2])
+    return a + c + _segments_length(ks.q[g]) + float(np.linalg.norm(kd.q[g, 2] - kd.q[g, 1]))
+
+
+def direct(job: _Job, init: tuple, tgt: tuple) -> tuple[bool, int]:
+    """Whether the direct pick-and-place initial -> target passes, and the failure reason."""
+    good, reason = _usable(job, init, tgt)
+    if not len(good):
+        return False, reason
+    for g in good[:MAX_G1]:
+        if np.isfinite(_pick_place(job, init, tgt, g, "home", wc.HOME)):
+            return True, PASSED
+    return False, NO_PLAN
+
+
+def candidate(job: _Job, init: tuple, cand: tuple, tgt: tuple) -> tuple[float, int, int, int]:
+    """(cost, reason, g1, g2) of one reorientation candidate."""
+    od = job.od
+    if wc.object_env_collision(od.checker.vertices, cand[1], od.checker):
+        return np.inf, PLACEMENT, -1, -1
+    g1s, r1 = _usable(job, init, cand)
+    g2s, r2 = (_usable(job, cand, tgt) if len(g1s) else (np.zeros(0, int), PASSED))
+    if not len(g1s) or not len(g2s):
+        return np.inf, (r1 if not len(g1s) else r2), -1, -1
+    kc = job.keys(*cand)
+    for g1 in g1s[:MAX_G1]:
+        first = _pick_place(job, init, cand, g1, "home", wc.HOME)
+        if not np.isfinite(first):
+            continue
+        down = float(np.linalg.norm(kc.q[g1, 1] - kc.q[g1, 0]))          # release: grasp -> pre-grasp
+        for g2 in g2s[:MAX_G2]:
+            if g2 == g1:
+                regrasp = 0.0
+            else:
+                regrasp = job.motion((("pre", cand[0], g1), ("pre", cand[0], g2)),
+                                     _free_valid(od, cand[1]), kc.q[g1, 0], kc.q[g2, 0])
+            if not np.isfinite(regrasp):
+                continue
+            second = job.motion((("lift", cand[0], g2), ("lift", tgt[0], g2)), _carry_valid(od, g2),
+                                kc.q[g2, 2], job.keys(*tgt).q[g2, 2])
+            if np.isfinite(second):
+                kt = job.keys(*tgt)
+                total = (first + down + regrasp + _segments_length(kc.q[g2]) + second
+                         + float(np.linalg.norm(kt.q[g2, 2] - kt.q[g2, 1])))
+                return total, PASSED, int(g1), int(g2)
+    return np.inf, NO_PLAN, -1, -1
+
+
+def candidate_combos(rng: np.random.Generator, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 5 (stable pose, yaw) combinations of a sample, sorted by (pose, yaw): ``([5] int, [5])``."""
+    P = len(prob)
+    if P >= COMBOS_PER_SPOT:
+        poses = np.sort(rng.choice(P, COMBOS_PER_SPOT, replace=False, p=prob))
+        counts = np.ones(COMBOS_PER_SPOT, int)
+    else:
+        poses = np.arange(P)
+        counts = np.ones(P, int)
+        for k in range(COMBOS_PER_SPOT - P):
+            counts[np.argsort(-prob, kind="stable")[k % P]] += 1
+    yaw0 = rng.uniform(0, 2 * np.pi)
+    pose_out, yaw_out = [], []
+    for p, m in zip(poses, counts):
+        for r in range(m):
+            pose_out.append(p)
+            yaw_out.append(np.mod(yaw0 + 2 * np.pi * r / m, 2 * np.pi))
+    pose_out, yaw_out = np.array(pose_out), np.array(yaw_out)
+    order = np.lexsort((yaw_out, pose_out))
+    return pose_out[order], yaw_out[order]
+
+
+def _draw_placement(rng, od: ObjectData, pose: int) -> np.ndarray | None:
+    r = rng.uniform(*wc.PLACE_RADIUS)
+    a = rng.uniform(*wc.PLACE_ANGLE)
+    W = placement(od.S[pose], r * np.cos(a), r * np.sin(a), rng.uniform(0, 2 * np.pi))
+    return None if wc.object_env_collision(od.checker.vertices, W, od.checker) else W
+
+
+def run_sample(seed: int, index: int, objects: list[ObjectModel], cfg: PlannerConfig | None = None,
+               planner_seed: int = 0, split: int = 0) -> Sample:
+    """The pure job of sample ``index`` of split ``split`` (0 train, 1 test): draws from
+    ``(seed, split, index)``, plans with ``planner_seed``."""
+    cfg = cfg or PlannerConfig()
+    t0 = time.process_time()
+    rng = np.random.default_rng([seed, split, index])
+    stats = PlanStats()
+    for draw in range(1, MAX_DRAWS + 1):
+        oid = int(rng.integers(len(objects)))
+        od = object_data(objects[oid])
+        if len(od.prob) < 2:
+            continue
+        pi, pt = rng.choice(len(od.prob), 2, replace=False, p=od.prob)
+        Wi, Wt = _draw_placement(rng, od, pi), _draw_placement(rng, od, pt)
+        poses, yaws = candidate_combos(rng, od.prob)
+        if Wi is None or Wt is None:
+            continue
+        job = _Job(od, seed * 2 + split, index * MAX_DRAWS + draw, planner_seed, cfg)
+        init, tgt = ("init", Wi, int(pi)), ("target", Wt, int(pt))
+        job.init_pose, job.target_pose = int(pi), int(pt)
+        ok, dreason = direct(job, init, tgt)
+        if ok:
+            _add(stats, job.stats)
+            continue
+        cost = np.full(NUM_CANDIDATES, np.inf)
+        reason = np.zeros(NUM_CANDIDATES, int)
+        grasp = -np.ones((NUM_CANDIDATES, 2), int)
+        cands = np.zeros((NUM_CANDIDATES, 4, 4))
+        for j in range(NUM_CANDIDATES):
+            s, k = divmod(j, COMBOS_PER_SPOT)
+            cands[j] = placement(od.S[poses[k]], *wc.SPOTS[s], yaws[k])
+            c, r, g1, g2 = candidate(job, init, (("cand", j), cands[j], int(poses[k])), tgt)
+            cost[j], reason[j], grasp[j] = c, r, (g1, g2)
+        _add(stats, job.stats)
+        return Sample(oid, int(pi), int(pt), Wi, Wt, np.tile(poses, NUM_SPOTS), np.tile(yaws, NUM_SPOTS), cands,
+                      reason == PASSED, cost, reason, grasp[:, 0], grasp[:, 1], False, int(dreason), draw,
+                      stats, time.process_time() - t0, index)
+    raise RuntimeError(f"sample {index}: no (object, placements) with an infeasible direct pick-and-place "
+                       f"in {MAX_DRAWS} draws; check the workcell layout")
+
+
+def _add(into: PlanStats, new: PlanStats) -> None:
+    """Add the counters of ``new`` into ``into``."""
+    for f in ("straight", "ompl_calls", "ompl_solved", "guard_hits", "seconds_ompl"):
+        setattr(into, f, getattr(into, f) + getattr(new, f))
+    for k, v in new.extra.items():
+        into.extra.setdefault(k, []).extend(v)

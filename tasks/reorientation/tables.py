@@ -1,0 +1,192 @@
+"""On-disk tables: the npz schema, atomic writes, and a validating loader with one-line errors.
+
+A table (a shard or a merged split) is an ``.npz`` without pickled objects holding, for ``N``
+samples and ``C = 25`` candidates:
+
+    index [N] int64             sample index i (the job's identity: sample i depends on (seed, i))
+    object_id [N] int16         index into the manifest's ``object_names``
+    initial_pose, target_pose [N, 4, 4] float32     world poses of the object
+    initial_pose_idx, target_pose_idx [N] int8       stable-pose indices
+    candidate_pose [N, C, 4, 4] float32, candidate_pose_idx [N, C] int8, candidate_yaw [N, C] float32
+    passed [N, C] bool, cost [N, C] float32 (inf where not passed), reason [N, C] int8 (REASON codes)
+    grasp1, grasp2 [N, C] int16 (grasp indices, -1 where not passed)
+    direct_passed [N] bool, direct_reason [N] int8, draws [N] int16
+    cpu_seconds [N] float32, ompl_calls, ompl_solved, guard_hits, straight [N] int32
+    schema_version [] int32
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+NUM_CANDIDATES = 25
+
+# name -> (dtype, trailing shape)
+FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
+    "index": ("int64", ()),
+    "object_id": ("int16", ()),
+    "initial_pose": ("float32", (4, 4)),
+    "target_pose": ("float32", (4, 4)),
+    "initial_pose_idx": ("int8", ()),
+    "target_pose_idx": ("int8", ()),
+    "candidate_pose": ("float32", (NUM_CANDIDATES, 4, 4)),
+    "candidate_pose_idx": ("int8", (NUM_CANDIDATES,)),
+    "candidate_yaw": ("float32", (NUM_CANDIDATES,)),
+    "passed": ("bool", (NUM_CANDIDATES,)),
+    "cost": ("float32", (NUM_CANDIDATES,)),
+    "reason": ("int8", (NUM_CANDIDATES,)),
+    "grasp1": ("int16", (NUM_CANDIDATES,)),
+    "grasp2": ("int16", (NUM_CANDIDATES,)),
+    "direct_passed": ("bool", ()),
+    "direct_reason": ("int8", ()),
+    "draws": ("int16", ()),
+    "cpu_seconds": ("float32", ()),
+    "ompl_calls": ("int32", ()),
+    "ompl_solved": ("int32", ()),
+    "guard_hits": ("int32", ()),
+    "straight": ("int32", ()),
+}
+
+
+class TableError(ValueError):
+    """A table file is missing, corrupted or does not match the schema (message is one line)."""
+
+
+def samples_to_table(samples: list) -> dict[str, np.ndarray]:
+    """Stack `feasibility.Sample` results (with their ``index`` attribute set) into table arrays."""
+    def col(f):
+        return [f(s) for s in samples]
+    t = {
+        "index": col(lambda s: s.index),
+        "object_id": col(lambda s: s.object_id),
+        "initial_pose": col(lambda s: s.initial),
+        "target_pose": col(lambda s: s.target),
+        "initial_pose_idx": col(lambda s: s.init_pose),
+        "target_pose_idx": col(lambda s: s.target_pose),
+        "candidate_pose": col(lambda s: s.candidate),
+        "candidate_pose_idx": col(lambda s: s.cand_pose_idx),
+        "candidate_yaw": col(lambda s: s.cand_yaw),
+        "passed": col(lambda s: s.passed),
+        "cost": col(lambda s: s.cost),
+        "reason": col(lambda s: s.reason),
+        "grasp1": col(lambda s: s.grasp1),
+        "grasp2": col(lambda s: s.grasp2),
+        "direct_passed": col(lambda s: s.direct_passed),
+        "direct_reason": col(lambda s: s.direct_reason),
+        "draws": col(lambda s: s.draws),
+        "cpu_seconds": col(lambda s: s.seconds),
+        "ompl_calls": col(lambda s: s.stats.ompl_calls),
+        "ompl_solved": col(lambda s: s.stats.ompl_solved),
+        "guard_hits": col(lambda s: s.stats.guard_hits),
+        "straight": col(lambda s: s.stats.straight),
+    }
+    out = {}
+    for k, (dt, shape) in FIELDS.items():
+        a = np.asarray(t[k])
+        out[k] = a.reshape((len(samples),) + shape).astype(dt)
+    return out
+
+
+def concat(tables: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate tables along the sample axis and sort by ``index``."""
+    out = {k: np.concatenate([t[k] for t in tables]) for k in FIELDS}
+    order = np.argsort(out["index"], kind="stable")
+    return {k: v[order] for k, v in out.items()}
+
+
+def atomic_write_bytes(path: str, write) -> None:
+    """Write a file atomically: ``write(fileobj)`` into a temp file beside ``path``, then rename."""
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_table(path: str, table: dict[str, np.ndarray]) -> None:
+    """Validate and write a table atomically (compressed npz, no pickle)."""
+    validate(table, path)
+    arrays = dict(table, schema_version=np.int32(SCHEMA_VERSION))
+    atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def save_json(path: str, obj: dict) -> None:
+    """Write a JSON document atomically."""
+    atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()))
+
+
+def validate(t: dict[str, np.ndarray], path: str) -> None:
+    """Raise `TableError` (one line, naming ``path``) if ``t`` breaks the schema."""
+    missing = [k for k in FIELDS if k not in t]
+    if missing:
+        raise TableError(f"{path}: missing fields {missing}; regenerate it with python -m tasks.reorientation.generate")
+    n = len(t["index"])
+    for k, (dt, shape) in FIELDS.items():
+        a = t[k]
+        if a.shape != (n,) + shape or a.dtype != np.dtype(dt):
+            raise TableError(f"{path}: field {k!r} is {a.dtype}{list(a.shape)}, expected {dt}{[n, *shape]}; "
+                             f"regenerate it with python -m tasks.reorientation.generate")
+    for k in ("initial_pose", "target_pose", "candidate_pose", "candidate_yaw"):
+        if not np.all(np.isfinite(t[k])):
+            raise TableError(f"{path}: field {k!r} has NaN/inf; regenerate it")
+    if np.any(np.isnan(t["cost"])) or np.any(np.isfinite(t["cost"]) != t["passed"]):
+        raise TableError(f"{path}: cost must be finite exactly where passed (inf elsewhere, no NaN); regenerate it")
+    if np.any((t["reason"] == 0) != t["passed"]):
+        raise TableError(f"{path}: reason 0 (passed) disagrees with 'passed'; regenerate it")
+    if len(np.unique(t["index"])) != n:
+        raise TableError(f"{path}: duplicate sample indices; delete it and regenerate")
+
+
+def load_table(path: str) -> dict[str, np.ndarray]:
+    """Load and validate a table (``allow_pickle=False``); any problem is a one-line `TableError`."""
+    if not os.path.isfile(path):
+        raise TableError(f"{path}: no such file; generate it with python -m tasks.reorientation.generate")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            t = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/npy corruption shows up as many exception types
+        raise TableError(f"{path}: unreadable ({type(e).__name__}: {str(e).splitlines()[0][:80]}); "
+                         f"delete it and rerun the generator (it resumes)") from None
+    v = t.pop("schema_version", None)
+    if v is None or int(v) != SCHEMA_VERSION:
+        raise TableError(f"{path}: schema_version {None if v is None else int(v)} != {SCHEMA_VERSION}; regenerate it")
+    validate(t, path)
+    return t
+
+
+def load_split(split: str, folder: str = "data/reorientation/tables") -> tuple[dict[str, np.ndarray], dict]:
+    """Load a shipped split and check it against ``manifest.json`` (sha256 and sample count)."""
+    import hashlib
+    mpath = os.path.join(folder, "manifest.json")
+    if not os.path.isfile(mpath):
+        raise TableError(f"{mpath}: no manifest; generate the tables with python -m tasks.reorientation.generate")
+    try:
+        with open(mpath) as f:
+            manifest = json.load(f)
+    except json.JSONDecodeError as e:
+        raise TableError(f"{mpath}: not valid JSON ({e.msg} at line {e.lineno}); regenerate the tables") from None
+    entry = manifest.get("splits", {}).get(split)
+    if entry is None:
+        raise TableError(f"{mpath}: no split {split!r} (have {sorted(manifest.get('splits', {}))}); generate it")
+    path = os.path.join(folder, f"{split}.npz")
+    with open(path, "rb") if os.path.isfile(path) else open(os.devnull, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    if digest != entry.get("sha256"):
+        raise TableError(f"{path}: sha256 does not match {mpath}; the file changed after generation, regenerate it")
+    t = load_table(path)
+    if len(t["index"]) != entry.get("num_samples"):
+        raise TableError(f"{path}: {len(t['index'])} samples but the manifest says {entry.get('num_samples')}")
+    return t, manifest
