@@ -1,0 +1,114 @@
+"""tsr / tns / 100/pc on hand-made arrays, bootstrap intervals, batched evaluation."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fapl_jax import evaluation, metrics, policies
+from fapl_jax.spec import EpisodeSpec
+from tests.conftest import table_samples
+
+
+def test_episode_metrics_known_values():
+    passed = jnp.array([True, False, True, True])
+    trials = jnp.array([1, 5, 2, 3], jnp.int32)
+    cost = jnp.array([2.0, jnp.inf, 4.0, 1.0])
+    m = metrics.episode_metrics(passed, trials, cost)
+    chex.assert_shape(list(m.values()), ())
+    chex.assert_tree_all_finite(m)
+    assert float(m["tsr"]) == pytest.approx(0.75)
+    # tns over passed samples only: (1 + 2 + 3) / 3, the failed sample's 5 trials ignored
+    assert float(m["tns"]) == pytest.approx(2.0)
+    # 100/pc: (100/2 + 0 + 100/4 + 100/1) / 4, 0 where failed
+    assert float(m["pc_inv"]) == pytest.approx(43.75)
+
+
+def test_episode_metrics_failed_cost_is_ignored_even_if_finite():
+    m = metrics.episode_metrics(jnp.array([False, True]), jnp.array([5, 1]),
+                                jnp.array([0.5, 10.0]))
+    assert float(m["pc_inv"]) == pytest.approx(5.0)
+    assert float(m["tns"]) == pytest.approx(1.0)
+
+
+def test_episode_metrics_nothing_passed():
+    m = metrics.episode_metrics(jnp.zeros(3, bool), jnp.full(3, 5), jnp.full(3, jnp.inf))
+    assert float(m["tsr"]) == 0.0 and float(m["pc_inv"]) == 0.0
+    assert np.isnan(float(m["tns"]))  # undefined, not a misleading 0
+
+
+def test_episode_metrics_jits_and_vmaps_over_seeds():
+    passed = jnp.array([[True, True], [True, False]])
+    out = jax.jit(jax.vmap(metrics.episode_metrics))(passed, jnp.array([[1, 3], [2, 5]]),
+                                                     jnp.ones((2, 2)))
+    np.testing.assert_allclose(out["tsr"], [1.0, 0.5])
+    np.testing.assert_allclose(out["tns"], [2.0, 2.0])
+    np.testing.assert_allclose(out["pc_inv"], [100.0, 50.0])
+
+
+def test_bootstrap_interval_contains_mean_and_is_ordered():
+    rng = np.random.default_rng(0)
+    values = (rng.random(500) < 0.3).astype(np.float32)
+    lo, hi = metrics.bootstrap_interval(values, jax.random.PRNGKey(0))
+    assert isinstance(lo, float) and isinstance(hi, float)
+    assert lo <= values.mean() <= hi and lo < hi
+    # width ~ 2 * 1.96 * sqrt(p (1 - p) / n) = 0.080
+    assert 0.05 < hi - lo < 0.11
+    # same key, same interval; a wider level gives a wider interval
+    assert metrics.bootstrap_interval(values, jax.random.PRNGKey(0)) == (lo, hi)
+    lo99, hi99 = metrics.bootstrap_interval(values, jax.random.PRNGKey(0), level=0.99)
+    assert lo99 <= lo and hi <= hi99
+
+
+def test_bootstrap_interval_degenerate_and_two_dimensional():
+    assert metrics.bootstrap_interval(np.ones(50), jax.random.PRNGKey(1)) == (1.0, 1.0)
+    seeds = np.stack([np.r_[np.ones(50), np.zeros(50)], np.r_[np.zeros(50), np.ones(50)]])
+    # seed-averaged value is 0.5 for every sample: no sample noise at all
+    lo, hi = metrics.bootstrap_interval(seeds, jax.random.PRNGKey(2))
+    assert lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
+
+
+def test_summarize_over_seeds():
+    passed = np.array([[True, True, False, False], [True, True, True, False]])
+    trials = np.array([[1, 2, 5, 5], [1, 1, 4, 5]])
+    cost = np.where(passed, 1.0, np.inf)
+    s = metrics.summarize(passed, trials, cost, jax.random.PRNGKey(0))
+    assert s["tsr"] == pytest.approx(0.625)  # mean of 0.5 and 0.75
+    assert s["tns"] == pytest.approx((1.5 + 2.0) / 2)
+    assert len(s["seeds"]) == 2 and s["seeds"][1]["tsr"] == pytest.approx(0.75)
+    assert s["tsr_seed_std"] == pytest.approx(0.125)
+    lo, hi = s["tsr_ci"]
+    assert lo <= s["tsr"] <= hi
+    assert set(s) >= {"tsr", "tns", "pc_inv", "tsr_ci", "pc_inv_ci", "seeds", "tsr_seed_std"}
+
+
+def test_run_methods_and_summaries():
+    a, n = 8, 256
+    spec = EpisodeSpec(num_actions=a, memory="normalized")
+    samples = table_samples(jax.random.PRNGKey(3), n, a, 1, 2.0)
+    methods = {"RE": evaluation.Method(policies.random_exploration(), None, False, 3),
+               "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+               "SP2": evaluation.Method(policies.eliminating_policy(), None, False, 1)}
+    out = evaluation.run_methods(spec, methods, samples, jax.random.PRNGKey(0))
+    assert set(out) == set(methods)
+    chex.assert_shape([out["RE"]["passed"], out["RE"]["trials"], out["RE"]["cost"]], (3, n))
+    chex.assert_shape(out["RE"]["actions"], (3, n, 5))
+    chex.assert_shape(out["SP"]["passed"], (1, n))
+    # actions are -1 exactly where the trial was not taken
+    taken = np.arange(5)[None, None] < out["RE"]["trials"][..., None]
+    np.testing.assert_array_equal(out["RE"]["actions"] >= 0, taken)
+    # RE's evaluation keys differ per seed
+    assert not np.array_equal(out["RE"]["actions"][0], out["RE"]["actions"][1])
+    again = evaluation.run_methods(spec, methods, samples, jax.random.PRNGKey(0))
+    chex.assert_trees_all_equal(again, out)
+    summ = evaluation.summarize_methods(out, jax.random.PRNGKey(1))
+    # identical decisions -> identical numbers and (paired) intervals
+    assert summ["SP"]["tsr"] == summ["SP2"]["tsr"] and summ["SP"]["tsr_ci"] == summ["SP2"]["tsr_ci"]
+    expected_re = metrics.re_pass_probability(np.ones(n), a, 5).mean()
+    assert abs(summ["RE"]["tsr"] - expected_re) < 4 * np.sqrt(0.625 * 0.375 / (3 * n))
+    table = evaluation.format_table(summ, ["RE", "SP"], paper={"SP": (89.05, 1.39)})
+    assert "RE" in table and "SP" in table and "89.05" in table
+    assert f"{100 * summ['SP']['tsr']:.2f}" in table

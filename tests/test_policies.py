@@ -1,0 +1,152 @@
+"""Baselines and Q policies: one signature, shapes, and masking (no tried action repeats)."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fapl_jax import policies
+from fapl_jax.spec import EpisodeSpec
+from tasks.classification import task
+from tests.conftest import one_sample, run_batch, table_samples
+
+A, T, N = 6, 5, 2000
+SPEC = EpisodeSpec(num_actions=A, max_trials=T, memory="normalized")
+FMP1 = task.fmp1(A)
+FMP2 = task.fmp2(A)
+GREEDY1 = policies.greedy_policy(FMP1)
+GREEDY2 = policies.greedy_policy(FMP2)
+EPS2 = policies.epsilon_greedy_policy(FMP2)
+RE, LPRE, SP = (policies.random_exploration(), policies.learned_then_random(),
+                policies.sorting_policy())
+ELIM = policies.eliminating_policy()
+
+
+@pytest.fixture(scope="module")
+def no_pass_samples():
+    """N samples with no passing action: every episode uses all T trials."""
+    return table_samples(jax.random.PRNGKey(0), N, A, 0, 2.0)
+
+
+@pytest.fixture(scope="module")
+def fmp2_params(no_pass_samples):
+    return FMP2.init(jax.random.PRNGKey(1), one_sample(no_pass_samples)["obs"])
+
+
+def _cases(fmp2_params):
+    return {
+        "RE": (RE, None), "LPRE": (LPRE, None), "SP": (SP, None), "eliminating": (ELIM, None),
+        "FMP-1 greedy": (GREEDY1, {}), "FMP-2 greedy": (GREEDY2, fmp2_params),
+        "eps-greedy 1.0": (EPS2, (fmp2_params, 1.0)),
+        "eps-greedy 0.5": (EPS2, (fmp2_params, 0.5)),
+    }
+
+
+NAMES = ["RE", "LPRE", "SP", "eliminating", "FMP-1 greedy", "FMP-2 greedy", "eps-greedy 1.0",
+         "eps-greedy 0.5"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_no_policy_repeats_a_tried_action(name, no_pass_samples, fmp2_params):
+    policy, params = _cases(fmp2_params)[name]
+    final, rec = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(2))
+    chex.assert_shape(rec.action, (N, T))
+    chex.assert_type(rec.action, jnp.int32)
+    actions = np.asarray(rec.action)
+    assert actions.min() >= 0 and actions.max() < A
+    assert np.asarray(rec.live).all() and not np.asarray(final.passed).any()
+    np.testing.assert_array_equal(final.t, np.full(N, T))
+    # All T actions of every episode are distinct (A = 6 > T = 5, nothing passes).
+    srt = np.sort(actions, axis=1)
+    assert (np.diff(srt, axis=1) > 0).all(), f"{name} repeated a tried action"
+    np.testing.assert_array_equal(np.asarray(final.tried).sum(1), np.full(N, T))
+    chex.assert_tree_all_finite(final.memory)
+
+
+def test_random_policies_explore_every_action(no_pass_samples, fmp2_params):
+    """RE and eps-greedy(1) are not degenerate: every action shows up at every trial."""
+    for name in ("RE", "eps-greedy 1.0"):
+        policy, params = _cases(fmp2_params)[name]
+        _, rec = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(3))
+        counts = np.stack([np.bincount(np.asarray(rec.action)[:, t], minlength=A)
+                           for t in range(T)])
+        # uniform: N / A = 333 per cell; 4 std errors ~ 70
+        assert np.abs(counts - N / A).max() < 80, (name, counts)
+
+
+def test_sp_and_lpre_follow_pi0(no_pass_samples):
+    prior = np.asarray(no_pass_samples["obs"]["prior"])
+    order = np.argsort(-prior, axis=1)[:, :T]
+    _, rec = run_batch(SPEC, SP, None, no_pass_samples, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(rec.action, order)
+    _, rec = run_batch(SPEC, ELIM, None, no_pass_samples, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(rec.action, order)
+    _, rec = run_batch(SPEC, LPRE, None, no_pass_samples, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(np.asarray(rec.action)[:, 0], order[:, 0])
+    # after the first trial LPRE is random, not SP
+    assert (np.asarray(rec.action)[:, 1] != order[:, 1]).mean() > 0.5
+
+
+def test_eps_greedy_zero_is_greedy(no_pass_samples, fmp2_params):
+    _, greedy = run_batch(SPEC, GREEDY2, fmp2_params, no_pass_samples, jax.random.PRNGKey(5))
+    _, eps0 = run_batch(SPEC, EPS2, (fmp2_params, 0.0), no_pass_samples, jax.random.PRNGKey(6))
+    np.testing.assert_array_equal(greedy.action, eps0.action)
+
+
+def test_masked_argmax_and_random_untried():
+    scores = jnp.array([5.0, 1.0, 4.0, 3.0])
+    tried = jnp.array([True, False, False, False])
+    a = policies.masked_argmax(scores, tried)
+    chex.assert_shape(a, ())
+    chex.assert_type(a, jnp.int32)
+    assert int(a) == 2
+    draw = jax.jit(jax.vmap(policies.random_untried, in_axes=(0, None)))
+    draws = draw(jax.random.split(jax.random.PRNGKey(0), 3000), tried)
+    chex.assert_type(draws, jnp.int32)
+    counts = np.bincount(np.asarray(draws), minlength=4)
+    assert counts[0] == 0
+    assert np.abs(counts[1:] - 1000).max() < 110  # ~4 std errors of 1000 (std ~26)
+    only = jnp.array([True, True, False, True])
+    assert (np.asarray(draw(jax.random.split(jax.random.PRNGKey(1), 3000), only)) == 2).all()
+
+
+def test_eliminating_policy_skips_actions_the_memory_ruled_out():
+    obs = {"prior": jnp.array([4.0, 3.0, 2.0, 1.0]), "features": jnp.zeros(4)}
+    memory = jnp.array([1.0, 0.0, 1.0, 1.0])  # action 1 ruled out by a neighbour's failure
+    tried = jnp.array([True, False, False, False])
+    a, carry = ELIM.select(None, obs, memory, tried, (), jax.random.PRNGKey(0))
+    assert int(a) == 2 and carry == ()
+    a, _ = SP.select(None, obs, memory, tried, (), jax.random.PRNGKey(0))
+    assert int(a) == 1
+    # nothing left in the memory: falls back to SP over untried actions
+    a, _ = ELIM.select(None, obs, jnp.zeros(4), tried, (), jax.random.PRNGKey(0))
+    assert int(a) == 1
+
+
+def test_policy_signature_shapes(fmp2_params, no_pass_samples):
+    obs = one_sample(no_pass_samples)["obs"]
+    memory, tried = jnp.full((A,), 1.0 / A), jnp.zeros((A,), bool)
+    for name, (policy, params) in _cases(fmp2_params).items():
+        carry = policy.init_carry()
+        action, new_carry = policy.select(params, obs, memory, tried, carry,
+                                          jax.random.PRNGKey(0))
+        chex.assert_shape(action, ())
+        chex.assert_type(action, jnp.int32)
+        chex.assert_trees_all_equal_shapes_and_dtypes(new_carry, carry)
+    q, carry = FMP2.apply(fmp2_params, obs, memory, jnp.array(True), FMP2.init_carry())
+    chex.assert_shape([q, carry], (A,))
+    chex.assert_type(q, jnp.float32)
+    chex.assert_tree_all_finite((q, carry))
+
+
+def test_stochastic_flags_and_deterministic_policies_ignore_the_key(no_pass_samples,
+                                                                    fmp2_params):
+    assert RE.stochastic and LPRE.stochastic and EPS2.stochastic
+    assert not (SP.stochastic or ELIM.stochastic or GREEDY1.stochastic or GREEDY2.stochastic)
+    for policy, params in ((SP, None), (GREEDY2, fmp2_params)):
+        _, r1 = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(10))
+        _, r2 = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(11))
+        np.testing.assert_array_equal(r1.action, r2.action)
