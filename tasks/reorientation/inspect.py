@@ -77,51 +77,69 @@ def _draw_arm(ax, q, color):
         ax.add_collection3d(Poly3DCollection(faces, facecolor=color, edgecolor="k", linewidths=0.3, alpha=0.5))
 
 
+def _scene(ax, t, i, od, passed):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    ax.add_collection3d(Poly3DCollection([[(-1.0, -0.8, 0), (0.2, -0.8, 0), (0.2, 0.8, 0), (-1.0, 0.8, 0)]],
+                                         facecolor="burlywood", alpha=0.25))
+    for lo, hi in wc.ENV_BOXES[1:]:
+        ax.add_collection3d(Poly3DCollection(_box_faces(lo, hi), facecolor="slategray", edgecolor="k",
+                                             linewidths=0.3, alpha=0.25))
+    for j in range(25):
+        _draw_mesh(ax, od.model.mesh, t["candidate_pose"][i, j].astype(float),
+                   "orange" if passed[j] else "lightgray", 0.8 if passed[j] else 0.35)
+    _draw_mesh(ax, od.model.mesh, t["initial_pose"][i].astype(float), "royalblue", 0.9)
+    _draw_mesh(ax, od.model.mesh, t["target_pose"][i].astype(float), "seagreen", 0.9)
+
+
 def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
-    """Render sample row ``i`` to ``png``; returns a one-line caption."""
+    """Render sample row ``i`` to ``png``: the whole scene (two views) and, for one passing
+    candidate, a close-up of each of the four grasps; returns a one-line caption."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     od = fz.object_data(objects[int(t["object_id"][i])])
     passed = t["passed"][i]
     if cand is None and passed.any():
         cand = int(np.argmin(np.where(passed, t["cost"][i], np.inf)))
-    fig = plt.figure(figsize=(14, 7))
+    fig = plt.figure(figsize=(16, 9))
+    grasps = []
     caption = ""
+    if cand is not None and passed[cand]:
+        g1, g2 = int(t["grasp1"][i, cand]), int(t["grasp2"][i, cand])
+        Wi, Wc, Wt = (t["initial_pose"][i].astype(float), t["candidate_pose"][i, cand].astype(float),
+                      t["target_pose"][i].astype(float))
+        pi, pc, pt = int(t["initial_pose_idx"][i]), int(t["candidate_pose_idx"][i, cand]), int(t["target_pose_idx"][i])
+        for W, p, g, col, name in ((Wi, pi, g1, "navy", "g1 at initial"), (Wc, pc, g1, "darkorange", "g1 at candidate"),
+                                   (Wc, pc, g2, "firebrick", "g2 at candidate"), (Wt, pt, g2, "darkgreen", "g2 at target")):
+            q = _grasp_configs(od, W, p, g)
+            if q is not None:
+                grasps.append((W, q, col, name))
+        caption = f"candidate {cand} (cost {t['cost'][i, cand]:.1f} rad): g1={g1}, g2={g2}"
     for view, (elev, azim) in enumerate(((30, 25), (80, 0))):
-        ax = fig.add_subplot(1, 2, view + 1, projection="3d")
-        ax.add_collection3d(Poly3DCollection([[(-1.0, -0.8, 0), (0.2, -0.8, 0), (0.2, 0.8, 0), (-1.0, 0.8, 0)]],
-                                             facecolor="burlywood", alpha=0.25))
-        for lo, hi in wc.ENV_BOXES[1:]:
-            ax.add_collection3d(Poly3DCollection(_box_faces(lo, hi), facecolor="slategray", edgecolor="k",
-                                                 linewidths=0.3, alpha=0.25))
-        for j in range(25):
-            _draw_mesh(ax, od.model.mesh, t["candidate_pose"][i, j].astype(float),
-                       "orange" if passed[j] else "lightgray", 0.8 if passed[j] else 0.35)
-        _draw_mesh(ax, od.model.mesh, t["initial_pose"][i].astype(float), "royalblue", 0.9)
-        _draw_mesh(ax, od.model.mesh, t["target_pose"][i].astype(float), "seagreen", 0.9)
-        if cand is not None and passed[cand]:
-            g1, g2 = int(t["grasp1"][i, cand]), int(t["grasp2"][i, cand])
-            Wi, Wc, Wt = (t["initial_pose"][i].astype(float), t["candidate_pose"][i, cand].astype(float),
-                          t["target_pose"][i].astype(float))
-            pi, pc, pt = int(t["initial_pose_idx"][i]), int(t["candidate_pose_idx"][i, cand]), int(t["target_pose_idx"][i])
-            for W, p, g, col in ((Wi, pi, g1, "navy"), (Wc, pc, g1, "darkorange"), (Wc, pc, g2, "firebrick"),
-                                 (Wt, pt, g2, "darkgreen")):
-                q = _grasp_configs(od, W, p, g)
-                if q is not None:
-                    _draw_arm(ax, q[1], col)
-            caption = f"candidate {cand}: g1={g1} (navy at initial, orange at candidate), g2={g2} (red at candidate, green at target)"
+        ax = fig.add_subplot(2, 2, view + 1, projection="3d")
+        _scene(ax, t, i, od, passed)
+        for _, q, col, _ in grasps:
+            _draw_arm(ax, q[1], col)
         ax.set_xlim(-0.95, 0.25), ax.set_ylim(-0.7, 0.7), ax.set_zlim(0, 0.9)
         ax.set_box_aspect((1.2, 1.4, 0.9))
         ax.view_init(elev=elev, azim=azim)
         ax.set_xlabel("x"), ax.set_ylabel("y"), ax.set_zlabel("z")
+    for k, (W, q, col, name) in enumerate(grasps):
+        ax = fig.add_subplot(2, 4, 5 + k, projection="3d")
+        _draw_mesh(ax, od.model.mesh, W, "royalblue" if "initial" in name else
+                   ("seagreen" if "target" in name else "orange"), 0.9)
+        _draw_arm(ax, q[1], col)
+        c = W[:3, 3]
+        ax.set_xlim(c[0] - 0.15, c[0] + 0.15), ax.set_ylim(c[1] - 0.15, c[1] + 0.15), ax.set_zlim(0, 0.3)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=20, azim=30 + 90 * k)
+        ax.set_title(name, fontsize=9)
     fig.suptitle(f"sample {int(t['index'][i])} ({od.model.name}): blue initial, green target, "
                  f"orange passed candidates, grey failed\n{caption}", fontsize=10)
     fig.tight_layout()
     from .tables import atomic_write_bytes
-    atomic_write_bytes(png, lambda f: fig.savefig(f, format="png", dpi=90))
+    atomic_write_bytes(png, lambda f: fig.savefig(f, format="png", dpi=80))
     plt.close(fig)
     return caption
 
