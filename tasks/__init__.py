@@ -8,6 +8,7 @@ from fapl_jax.errors import UserError
 
 TASKS = {
     "classification": "tasks.classification.cli",
+    "localization": "tasks.localization.cli",
     "reorientation": "tasks.reorientation.cli",
 }
 

@@ -1,0 +1,343 @@
+"""train/evaluate commands for global localization (k x k self-assessment).
+
+    python train.py --task localization [--k 15|5|9|all] [--preset default|tiny] [--out DIR]
+    python evaluate.py --task localization [--k 5|9|15|all] [--case N --plot DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fapl_jax import artifacts, dqn, evaluation, policies
+from fapl_jax.errors import UserError
+from fapl_jax.progress import host_progress
+from tasks.localization import data, pi0, presets, pretrain, task
+
+TASK = "localization"
+SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
+BASELINES = ("LPRE", "SP", "SP-k")
+ORDER = ("LPRE", "SP", "SP-k", "FMP-1", "FMP-1.5", "FMP-2")
+# Paper Table V (k = 5, 9, 15) and Table VI (FMP-1.5, k = 15): tsr/% for S-1, S-2, S-3, avg,
+# then tns for S-1, S-2, S-3, avg. SP-k is ours (not in the paper).
+PAPER = {
+    15: {"LPRE": (91.54, 74.16, 86.15, 83.95, 1.03, 1.00, 1.00, 1.01),
+         "SP": (90.77, 75.00, 86.92, 84.23, 1.00, 1.01, 1.01, 1.01),
+         "FMP-1": (98.46, 86.67, 98.46, 94.53, 1.22, 1.75, 1.45, 1.47),
+         "FMP-1.5": (96.92, 95.83, 94.62, 95.79, 1.13, 1.60, 1.21, 1.31),
+         "FMP-2": (90.77, 75.83, 88.46, 85.02, 1.01, 1.09, 1.03, 1.04)},
+    9: {"LPRE": (89.23, 74.16, 83.85, 82.41, 1.00, 1.00, 1.00, 1.00),
+        "SP": (90.77, 75.00, 85.38, 83.72, 1.03, 1.01, 1.05, 1.03),
+        "FMP-1": (91.54, 84.59, 93.85, 89.99, 1.08, 1.65, 1.13, 1.29),
+        "FMP-2": (87.69, 79.17, 83.85, 83.57, 1.01, 1.01, 1.02, 1.01)},
+    5: {"LPRE": (71.54, 52.50, 72.31, 65.45, 1.00, 1.00, 1.00, 1.00),
+        "SP": (84.61, 69.17, 81.54, 78.44, 1.31, 1.37, 1.14, 1.27),
+        "FMP-1": (86.15, 76.67, 91.54, 84.79, 1.21, 1.46, 1.44, 1.37),
+        "FMP-2": (66.15, 59.17, 66.15, 63.82, 2.38, 1.17, 1.01, 1.08)},
+}
+
+
+def parse_ks(value: str, size: int) -> list[int]:
+    """'15' | '5,9' | 'all' -> sorted list of k; one-line error otherwise."""
+    if value == "all":
+        return list(task.KS)
+    try:
+        ks = sorted({int(v) for v in value.split(",")})
+    except ValueError:
+        raise UserError(f"--k {value!r}: use an odd integer such as 15, a list like 5,9, "
+                        "or 'all'")
+    for k in ks:
+        task.check_k(k, size)
+    return ks
+
+
+def parse_methods(value: str) -> list[str]:
+    methods = [m.strip() for m in value.split(",") if m.strip()]
+    bad = [m for m in methods if m not in task.FA_METHODS]
+    if bad or not methods:
+        raise UserError(f"--methods {value!r}: use a comma list of {', '.join(task.FA_METHODS)}")
+    return methods
+
+
+def add_train_args(p: argparse.ArgumentParser) -> None:
+    p.set_defaults(seeds=1)  # one DQN seed by default here: each costs ~5 min per head and k
+    p.add_argument("--out", default="runs/localization", help="checkpoint folder to write")
+    p.add_argument("--k", default="15", help="neighbourhood size(s): 15, 5,9 or all")
+    p.add_argument("--methods", default=",".join(task.FA_METHODS),
+                   help="FA heads to train (comma list)")
+    p.add_argument("--preset", default="default", choices=presets.PRESETS,
+                   help="default: 128x128 maps; tiny: 32x32 smoke run")
+    p.add_argument("--data-seed", type=int, default=0, help="seed of the generated data")
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
+    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate)
+    p.add_argument("--pi0-epochs", type=int, help="behaviour-cloning epochs (preset's default)")
+    p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
+
+
+def add_evaluate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoints", default=str(SHIPPED), help="folder written by train.py")
+    p.add_argument("--out", default="runs/localization/eval", help="folder for results.json")
+    p.add_argument("--k", default="all", help="5, 9, 15, a list like 5,15, or all (trained)")
+    p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for LPRE")
+    p.add_argument("--dsom", help="evaluate on a folder in the DSOM layout instead of S-1..S-3")
+    p.add_argument("--case", type=int, help="test sample index (S-1, S-2, S-3 concatenated)")
+    p.add_argument("--plot", help="folder for the --case PNGs (Fig. 4 style)")
+
+
+# --------------------------------------------------------------------------------- train
+
+def _fa_checkpoint(out: Path, k: int, method: str) -> Path:
+    return out / f"fa_k{k}_{method}.msgpack"
+
+
+def _fa_samples(params0: dict, ncfg: pi0.NetConfig, split: dict) -> dict:
+    feats, logits = pi0.features_and_logits(params0, ncfg, split)
+    return task.make_samples(feats, logits, split["poses"])
+
+
+def _train_head(method: str, k: int, size: int, channels: int, samples: dict, head: dict,
+                cfg: dqn.DQNConfig, seed: int, num_seeds: int) -> tuple[dict, dict, float]:
+    """DQN of one FA head, seeds vmapped. Returns (params [S, ...], stats, seconds)."""
+    spec = task.episode_spec(k, size)
+    qf = task.fa_qfunction(method, size, channels)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    started = time.time()
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_seeds)
+    with host_progress(cfg.num_updates, f"DQN {method} k={k}") as tick:
+        run = dqn.make_train(spec, qf, cfg, task.init_from_pi0(qf, obs0, head), progress=tick)
+        params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(keys, samples)
+        params = jax.block_until_ready(params)
+    seconds = time.time() - started
+    tail = max(1, cfg.num_updates // 10)
+    stats = {"final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),
+             "final_collect_success": np.asarray(hist["success"])[:, -tail:].mean(1).tolist(),
+             "first_collect_success": np.asarray(hist["success"])[:, :tail].mean(1).tolist()}
+    return params, stats, seconds
+
+
+def train(args: argparse.Namespace) -> None:
+    started = time.time()
+    out = Path(args.out)
+    dcfg, ncfg, bcfg = presets.configs(args.preset)
+    if args.pi0_epochs is not None:
+        if args.pi0_epochs < 1:
+            raise UserError("--pi0-epochs must be >= 1")
+        bcfg = dataclasses.replace(bcfg, epochs=args.pi0_epochs)
+    if args.num_updates < 1 or args.seeds < 1:
+        raise UserError("--num-updates and --seeds must be >= 1")
+    ks, methods = parse_ks(args.k, dcfg.size), parse_methods(args.methods)
+    t0 = time.time()
+    splits = data.make_splits(args.data_seed, dcfg)
+    data_s = time.time() - t0
+    print(f"generated data in {data_s:.1f} s: " +
+          ", ".join(f"{k} {len(v['poses'])}" for k, v in splits.items()))
+    params0, pi0_manifest = pretrain.train_or_load_pi0(out, args.seed, args.data_seed, splits,
+                                                       dcfg, ncfg, bcfg, args.retrain_pi0)
+    samples = _fa_samples(params0, ncfg, splits["fa"])
+    cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
+                              learning_rate=args.lr,
+                              progress_every=max(1, args.num_updates // 100))
+    run_path = out / "manifest.json"
+    previous = json.loads(run_path.read_text()).get("heads", {}) if run_path.is_file() else {}
+    heads = {h: v for h, v in previous.items() if _fa_checkpoint(out, *_split_head(h)).is_file()}
+    for k in ks:
+        for i, method in enumerate(methods):
+            params, stats, seconds = _train_head(method, k, dcfg.size, ncfg.c1, samples,
+                                                 params0["head"], cfg, args.seed + 1 + i,
+                                                 args.seeds)
+            manifest = artifacts.make_manifest(
+                TASK, args.seed, dataclasses.asdict(cfg), started, role=method, k=k,
+                num_seeds=args.seeds, train_seconds=round(seconds, 1),
+                fa_samples=int(len(splits["fa"]["poses"])), **stats)
+            sha = artifacts.save_checkpoint(_fa_checkpoint(out, k, method), params, manifest)
+            heads[f"k{k}/{method}"] = {"file": _fa_checkpoint(out, k, method).name,
+                                       "sha256": sha, "train_seconds": round(seconds, 1),
+                                       "num_seeds": args.seeds, "dqn": dataclasses.asdict(cfg),
+                                       **stats}
+            print(f"{method} k={k}: {seconds:.0f} s, collect success "
+                  f"{stats['first_collect_success']} -> {stats['final_collect_success']}")
+    run_manifest = artifacts.make_manifest(
+        TASK, args.seed, pretrain.pi0_config_dict(args.seed, args.data_seed, dcfg, ncfg, bcfg),
+        started, role="run", preset=args.preset, data_seconds=round(data_s, 1),
+        data_hashes={k: data.split_hash(v) for k, v in splits.items()},
+        pi0={"file": "pi0.msgpack", "top1_within_k": pi0_manifest["top1_within_k"],
+             "train_seconds": pi0_manifest.get("train_seconds")},
+        heads=heads)
+    artifacts.atomic_write_json(run_path, run_manifest)
+    print(f"wrote {out}/manifest.json in {time.time() - started:.0f} s")
+
+
+def _split_head(name: str) -> tuple[int, str]:
+    k, method = name.split("/")
+    return int(k[1:]), method
+
+
+# ------------------------------------------------------------------------------ evaluate
+
+def load_run(ckpt: Path) -> dict:
+    """The run manifest of a checkpoint folder, checked; one-line errors."""
+    mpath = ckpt / "manifest.json"
+    rebuild = f"run `python train.py --task {TASK} --out {ckpt}` first"
+    if not mpath.is_file():
+        raise UserError(f"--checkpoints {ckpt}: no manifest.json; {rebuild}")
+    try:
+        manifest = json.loads(mpath.read_text())
+        if manifest["task"] != TASK or manifest["role"] != "run":
+            raise KeyError("task/role")
+        manifest["heads"], manifest["config"]  # noqa: B018 (presence check)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--checkpoints {ckpt}: manifest.json is not a {TASK} run manifest "
+                        f"({exc}); {rebuild}")
+    return manifest
+
+
+def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: dict,
+              num_seeds: int):
+    """FA params [S, ...] of one head from its checkpoint (shape-checked)."""
+    qf = task.fa_qfunction(method, size, channels)
+    template = jax.vmap(lambda key: qf.init(key, obs0))(
+        jax.random.split(jax.random.PRNGKey(0), num_seeds))
+    params, _ = artifacts.load_checkpoint(_fa_checkpoint(ckpt, k, method), template, TASK)
+    return qf, params
+
+
+def test_splits(args, manifest: dict, dcfg: data.DataConfig) -> dict[str, dict]:
+    """S-1..S-3 regenerated from the run's data seed and checked against its hashes, or a
+    DSOM folder (one sequence named after the folder)."""
+    if args.dsom:
+        split = data.read_dsom(args.dsom, dcfg.size)
+        return {Path(args.dsom).name or "dsom": split}
+    seed = int(manifest["config"]["data_seed"])
+    splits = data.make_splits(seed, dcfg, which=data.SEQUENCES)
+    for name, split in splits.items():
+        want = manifest.get("data_hashes", {}).get(name)
+        if want and data.split_hash(split) != want:
+            raise UserError(f"test split {name} regenerated from data seed {seed} does not "
+                            f"match the run's hash (another code version or platform?): "
+                            f"retrain with `python train.py --task {TASK}`")
+    return splits
+
+
+def heat_map_stats(logits: np.ndarray, poses: np.ndarray, size: int, k: int) -> dict:
+    """How multimodal pi0 is: mass of softmax(pi0) outside the k x k box of its argmax, and
+    how often a cell outside that box has >= half the peak probability (a second mode)."""
+    p = jax.nn.softmax(jnp.asarray(logits), -1)
+    top = jnp.argmax(p, -1)
+    box = jax.vmap(task.make_footprint(k, size, size))(top)
+    outside = jnp.where(box, 0.0, p)
+    peak = p.max(-1)
+    return {"mass_outside_top1_box": float((outside.sum(-1)).mean()),
+            "second_mode_ge_half_peak": float((outside.max(-1) >= 0.5 * peak).mean()),
+            "top1_within_k": float(pi0.within_k(np.asarray(top), poses, size, k).mean())}
+
+
+def _methods_for_k(ckpt: Path, manifest: dict, k: int, size: int, channels: int, obs0: dict,
+                   eval_seeds: int) -> dict:
+    methods = {
+        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, eval_seeds),
+        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+        "SP-k": evaluation.Method(policies.eliminating_policy(), None, False, 1),
+    }
+    for method in task.FA_METHODS:
+        info = manifest["heads"].get(f"k{k}/{method}")
+        if info is None:
+            continue
+        qf, params = load_head(ckpt, k, method, size, channels, obs0, int(info["num_seeds"]))
+        methods[method] = evaluation.Method(policies.greedy_policy(qf), params, True,
+                                            int(info["num_seeds"]))
+    return methods
+
+
+def _average(per_seq: dict[str, dict], names: list[str]) -> dict:
+    """Mean over sequences of tsr and tns (the paper's 'avg' column)."""
+    return {n: {m: float(np.nanmean([per_seq[s]["methods"][n][m] for s in per_seq]))
+                for m in ("tsr", "tns")} for n in names}
+
+
+def format_localization_table(k: int, per_seq: dict, avg: dict, names: list[str]) -> str:
+    seqs = list(per_seq)
+    head = f"{'Method':<8}" + "".join(f"{s:>8}" for s in seqs + ["avg"]) + " |" + \
+        "".join(f"{s:>6}" for s in seqs + ["avg"])
+    paper = PAPER.get(k, {})
+    lines = [f"k = {k}: tsr/% per sequence | tns per sequence" +
+             ("   (paper tsr avg / tns avg)" if paper else ""), head, "-" * len(head)]
+    for n in names:
+        tsr = [100 * per_seq[s]["methods"][n]["tsr"] for s in seqs] + [100 * avg[n]["tsr"]]
+        tns = [per_seq[s]["methods"][n]["tns"] for s in seqs] + [avg[n]["tns"]]
+        row = f"{n:<8}" + "".join(f"{v:8.2f}" for v in tsr) + " |" + \
+            "".join(f"{v:6.2f}" for v in tns)
+        if n in paper:
+            row += f"   ({paper[n][3]:.2f} / {paper[n][7]:.2f})"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def evaluate(args: argparse.Namespace) -> None:
+    started = time.time()
+    ckpt = Path(args.checkpoints)
+    manifest = load_run(ckpt)
+    dcfg, ncfg, _ = presets.from_manifest(manifest["config"])
+    size = dcfg.size
+    trained_ks = sorted({_split_head(h)[0] for h in manifest["heads"]})
+    ks = trained_ks if args.k == "all" else parse_ks(args.k, size)
+    if not ks:
+        raise UserError(f"--checkpoints {ckpt} has no trained heads; train with --k")
+    missing = [k for k in ks if k not in trained_ks]
+    if missing:
+        print(f"note: no FA heads trained for k={missing}; evaluating the baselines only")
+    if args.eval_seeds < 1:
+        raise UserError("--eval-seeds must be >= 1")
+    if (args.case is None) != (args.plot is None):
+        raise UserError("--case N and --plot DIR go together")
+    params0, _ = pretrain.load_pi0(ckpt / "pi0.msgpack", ncfg, size)
+    splits = test_splits(args, manifest, dcfg)
+    samples = {name: _fa_samples(params0, ncfg, s) for name, s in splits.items()}
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], next(iter(samples.values()))["obs"])
+    results = {"task": TASK, "num_actions": size * size, "max_trials": task.MAX_TRIALS,
+               "map_size": size, "k": {}}
+    key = jax.random.PRNGKey(args.seed)
+    for k in ks:
+        spec = task.episode_spec(k, size)
+        methods = _methods_for_k(ckpt, manifest, k, size, ncfg.c1, obs0, args.eval_seeds)
+        names = [n for n in ORDER if n in methods]
+        per_seq = {}
+        for name, s in samples.items():
+            key, k_roll, k_boot = jax.random.split(key, 3)
+            t0 = time.time()
+            rollouts = evaluation.run_methods(spec, methods, s, k_roll)
+            summaries = evaluation.summarize_methods(rollouts, k_boot)
+            per_seq[name] = {
+                "split": name, "num_samples": int(len(splits[name]["poses"])),
+                "methods": {n: summaries[n] for n in names},
+                "pi0": heat_map_stats(np.asarray(s["obs"]["prior"]), splits[name]["poses"],
+                                      size, k),
+                "eval_seconds": round(time.time() - t0, 2)}
+        avg = _average(per_seq, names)
+        results["k"][str(k)] = {"sequences": per_seq, "average": {"methods": avg}}
+        print(format_localization_table(k, per_seq, avg, names))
+        print("pi0 heat maps: " + "; ".join(
+            f"{n} top-1-within-k {v['pi0']['top1_within_k']:.3f}, mass outside top-1 box "
+            f"{v['pi0']['mass_outside_top1_box']:.3f}, 2nd mode >= peak/2 "
+            f"{v['pi0']['second_mode_ge_half_peak']:.3f}" for n, v in per_seq.items()))
+        print()
+    results["manifest"] = artifacts.make_manifest(
+        TASK, args.seed, {"eval_seeds": args.eval_seeds, "k": ks}, started,
+        checkpoints=str(ckpt), dsom=args.dsom, trained_with={
+            "code_version": manifest.get("code_version"), "config": manifest["config"],
+            "heads": manifest["heads"]})
+    out = Path(args.out)
+    artifacts.atomic_write_json(out / "results.json", results)
+    print(f"wrote {out / 'results.json'}")
+    if args.case is not None:
+        from tasks.localization import plots
+
+        paths = plots.plot_case(args.case, ks[-1], splits, samples, ckpt, manifest, size,
+                                ncfg.c1, Path(args.plot))
+        print("wrote " + ", ".join(str(p) for p in paths))

@@ -1,0 +1,227 @@
+"""Dataset splits (regenerated bit-identically from a seed) and the DSOM folder reader.
+
+A *split* is a dict of NumPy arrays:
+  maps      [M, H, W] bool   occupancy (True = occupied)
+  map_index [N] int32        which map each sample is on
+  poses     [N, 2] int32     true cell (row, col), always free
+  scans     [N, H, W] uint8  world-aligned robot-centred scan image (1 = endpoint)
+
+Splits like the paper's (Sec. V, Appendix A-3): ``pi0`` (behaviour cloning) and ``fa`` (DQN
+of the failure-aware heads) on their own training maps (layouts drawn from the seed) with poses drawn uniformly
+over free space; ``S-1``, ``S-2`` (unseen test map 0) and ``S-3`` (unseen test map 1), poses every
+``stride`` cells along collision-free trajectories (shortest grid paths through random
+waypoints). The FA maps are unseen by pi0, so pi0 makes the same kind of mistakes there as
+at test time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections import deque
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from fapl_jax.errors import UserError
+from tasks.localization import lidar, maps as maps_mod
+
+SEQUENCES = ("S-1", "S-2", "S-3")
+# The two unseen test maps are forced to self-similar layouts (a translated wing copy; copies
+# within and across wings), the case where re-choosing after a failed check matters.
+TEST_MAP_MODES = ("repeat", "repeat_mirror")
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Sizes of the generated data. ``size`` is H = W (128 as in the paper; 32 for tests)."""
+
+    size: int = 128
+    pi0_maps: int = 24
+    pi0_poses_per_map: int = 160
+    fa_maps: int = 8
+    fa_poses_per_map: int = 125
+    sequence_length: int = 130
+    stride: int = 2
+    max_range: float = lidar.MAX_RANGE
+    num_beams: int = lidar.NUM_BEAMS
+    dropout: float = 0.1
+    clearance: float = 2.0
+
+    def __post_init__(self):
+        if self.size < 32 or self.size % 16:
+            raise UserError(f"map size {self.size}: use a multiple of 16, >= 32")
+
+
+def _poses_uniform(grid: np.ndarray, n: int, rng: np.random.Generator,
+                   clearance: float) -> np.ndarray:
+    """n free cells [n, 2] int32 drawn uniformly (with replacement) over free space."""
+    cells = lidar.free_cells(grid, clearance)
+    return cells[rng.integers(0, len(cells), n)]
+
+
+def _bfs_path(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list:
+    """4-connected shortest path of cells from start to goal over ``free`` [H, W] bool."""
+    h, w = free.shape
+    prev = -np.ones((h, w), np.int64)
+    prev[start] = start[0] * w + start[1]
+    q = deque([start])
+    while q:
+        r, c = q.popleft()
+        if (r, c) == goal:
+            break
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nr, nc = r + dr, c + dc
+            if 0 <= nr < h and 0 <= nc < w and free[nr, nc] and prev[nr, nc] < 0:
+                prev[nr, nc] = r * w + c
+                q.append((nr, nc))
+    path, cur = [], goal
+    while cur != start:
+        path.append(cur)
+        p = int(prev[cur])
+        cur = (p // w, p % w)
+    return [start] + path[::-1]
+
+
+def _largest_component(free: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import label
+
+    lab, n = label(free)
+    if n == 0:
+        raise UserError("a generated map has no free space: use another --data-seed")
+    sizes = np.bincount(lab.ravel())[1:]
+    return lab == (1 + int(np.argmax(sizes)))
+
+
+def trajectory(grid: np.ndarray, length: int, stride: int, rng: np.random.Generator,
+               clearance: float) -> np.ndarray:
+    """Poses [length, 2] int32 every ``stride`` cells along a collision-free path."""
+    from scipy.ndimage import distance_transform_edt
+
+    free = _largest_component(distance_transform_edt(~grid) >= clearance)
+    cells = np.argwhere(free)
+    cur = tuple(int(x) for x in cells[rng.integers(len(cells))])
+    walk = [cur]
+    while len(walk) < length * stride + 1:
+        goal = tuple(int(x) for x in cells[rng.integers(len(cells))])
+        walk += _bfs_path(free, cur, goal)[1:]
+        cur = goal
+    return np.asarray(walk[: length * stride : stride], np.int32)
+
+
+def _scans(split_maps: np.ndarray, map_index: np.ndarray, poses: np.ndarray, seed: int,
+           cfg: DataConfig) -> np.ndarray:
+    out = lidar.scans_for_poses(split_maps, map_index, poses, jax.random.PRNGKey(seed),
+                                dropout=cfg.dropout, size=cfg.size, num_beams=cfg.num_beams,
+                                max_range=cfg.max_range)
+    return np.asarray(out).astype(np.uint8)
+
+
+def _split(grids: np.ndarray, poses_list: list[np.ndarray], seed: int, cfg: DataConfig) -> dict:
+    map_index = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(poses_list)])
+    poses = np.concatenate(poses_list).astype(np.int32)
+    return {"maps": grids, "map_index": map_index, "poses": poses,
+            "scans": _scans(grids, map_index, poses, seed, cfg)}
+
+
+def make_splits(seed: int, cfg: DataConfig = DataConfig(), which=None) -> dict[str, dict]:
+    """All splits {"pi0", "fa", "S-1", "S-2", "S-3"} (or those in ``which``), from ``seed``."""
+    rng = np.random.default_rng([seed, 5])
+    n_maps = cfg.pi0_maps + cfg.fa_maps + 2
+    map_seeds = rng.integers(0, 2**31 - 1, n_maps)
+    split_seeds = rng.integers(0, 2**31 - 1, 5)
+    which = set(which or ("pi0", "fa", *SEQUENCES))
+    out = {}
+    for name, lo, hi, per, s in (("pi0", 0, cfg.pi0_maps, cfg.pi0_poses_per_map, 0),
+                                 ("fa", cfg.pi0_maps, cfg.pi0_maps + cfg.fa_maps,
+                                  cfg.fa_poses_per_map, 1)):
+        if name in which:
+            grids = maps_mod.make_maps(map_seeds[lo:hi], cfg.size)
+            prng = np.random.default_rng(split_seeds[s])
+            out[name] = _split(grids, [_poses_uniform(g, per, prng, cfg.clearance)
+                                       for g in grids], int(split_seeds[s]), cfg)
+    test_maps = maps_mod.make_maps(map_seeds[-2:], cfg.size, modes=TEST_MAP_MODES)
+    for i, (name, m) in enumerate(zip(SEQUENCES, (0, 0, 1))):
+        if name in which:
+            prng = np.random.default_rng(split_seeds[2 + i])
+            poses = trajectory(test_maps[m], cfg.sequence_length, cfg.stride, prng,
+                               cfg.clearance)
+            out[name] = _split(test_maps[m:m + 1], [poses], int(split_seeds[2 + i]), cfg)
+    return out
+
+
+def split_hash(split: dict) -> str:
+    """sha256 over a split's arrays (names, dtypes, shapes and bytes), for the manifest."""
+    h = hashlib.sha256()
+    for k in ("maps", "map_index", "poses", "scans"):
+        a = np.ascontiguousarray(split[k])
+        h.update(f"{k}:{a.dtype}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------- DSOM reader
+
+def _read_png(path: Path, size: int) -> np.ndarray:
+    """A PNG as a [size, size] uint8 grey image (nearest-neighbour resize)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im = im.convert("L")
+            if im.size != (size, size):
+                im = im.resize((size, size), Image.NEAREST)
+            return np.asarray(im, np.uint8)
+    except Exception as exc:
+        raise UserError(f"{path}: not a readable PNG ({type(exc).__name__}); "
+                        "DSOM folders hold 8-bit PNGs (0 = free, 255 = occupied)")
+
+
+def read_dsom(folder: str | Path, size: int = 128) -> dict:
+    """Read a folder in the public DSOM layout into a split (see module docstring).
+
+    Layout: ``map/*.png`` (one per sample, or a single map shared by all samples),
+    ``scan/*.png`` (robot-centred scan, 255 = endpoint), ``pmap/*.png`` (pose map: the true
+    cell is its brightest pixel), ``rotation/*.txt`` (heading in degrees; the scan is rotated
+    by it into the map frame when non-zero). Files pair by name stem; images are resized to
+    ``size`` x ``size``. Pixels >= 128 count as occupied / endpoint.
+    """
+    folder = Path(folder)
+    fix = "expected map/, scan/, pmap/ (and optionally rotation/) with matching *.png names"
+    for sub in ("map", "scan", "pmap"):
+        if not (folder / sub).is_dir():
+            raise UserError(f"DSOM folder {folder}: no {sub}/ subfolder; {fix}")
+    stems = sorted(p.stem for p in (folder / "scan").glob("*.png"))
+    if not stems:
+        raise UserError(f"DSOM folder {folder}: scan/ holds no .png files; {fix}")
+    map_files = sorted((folder / "map").glob("*.png"))
+    shared = len(map_files) == 1
+    grids, index, poses, scans = {}, [], [], []
+    for stem in stems:
+        mpath = map_files[0] if shared else folder / "map" / f"{stem}.png"
+        ppath = folder / "pmap" / f"{stem}.png"
+        for p in (mpath, ppath):
+            if not p.is_file():
+                raise UserError(f"DSOM folder {folder}: {p.relative_to(folder)} is missing "
+                                f"for scan/{stem}.png; {fix}")
+        grid = _read_png(mpath, size) >= 128
+        key = hashlib.sha1(grid.tobytes()).hexdigest()
+        index.append(grids.setdefault(key, (len(grids), grid))[0])
+        pmap = _read_png(ppath, size)
+        poses.append(np.unravel_index(int(np.argmax(pmap)), pmap.shape))
+        scan = (_read_png(folder / "scan" / f"{stem}.png", size) >= 128).astype(np.uint8)
+        rot = folder / "rotation" / f"{stem}.txt"
+        if rot.is_file():
+            try:
+                heading = float(rot.read_text().split()[0])
+            except (ValueError, IndexError):
+                raise UserError(f"{rot}: expected one number (heading in degrees)")
+            if heading % 360:
+                from scipy.ndimage import rotate
+
+                scan = (rotate(scan, heading, reshape=False, order=0) > 0).astype(np.uint8)
+        scans.append(scan)
+    maps_arr = np.stack([g for _, g in sorted(grids.values(), key=lambda x: x[0])])
+    return {"maps": maps_arr, "map_index": np.asarray(index, np.int32),
+            "poses": np.asarray(poses, np.int32), "scans": np.stack(scans)}

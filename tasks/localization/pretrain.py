@@ -1,0 +1,81 @@
+"""Behaviour cloning of pi0 with a checkpoint + manifest, reused when the config matches."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from fapl_jax import artifacts
+from fapl_jax.progress import host_progress
+from tasks.localization import data, pi0
+
+TASK = "localization"
+KS = (5, 9, 15)
+
+
+def pi0_config_dict(seed: int, data_seed: int, dcfg: data.DataConfig, ncfg: pi0.NetConfig,
+                    bcfg: pi0.Pi0Config) -> dict:
+    return {"seed": seed, "data_seed": data_seed, "data": dataclasses.asdict(dcfg),
+            "net": dataclasses.asdict(ncfg), "bc": dataclasses.asdict(bcfg)}
+
+
+def top1_within_k(logits: np.ndarray, poses: np.ndarray, width: int) -> dict:
+    """{"k=5": acc, ...}: fraction of samples whose argmax cell passes the k x k check."""
+    pred = logits.argmax(1)
+    return {f"k={k}": float(pi0.within_k(pred, poses, width, k).mean()) for k in KS}
+
+
+def load_pi0(path: Path, ncfg: pi0.NetConfig, size: int) -> tuple[dict, dict]:
+    template = pi0.init_pi0(jax.random.PRNGKey(0), ncfg, size)
+    return artifacts.load_checkpoint(path, template, TASK)
+
+
+def _accuracies(params: dict, ncfg: pi0.NetConfig, splits: dict, dcfg: data.DataConfig) -> dict:
+    """{split: top1_within_k} on every split, printed."""
+    acc = {}
+    for name, split in splits.items():
+        _, logits = pi0.features_and_logits(params, ncfg, split)
+        acc[name] = top1_within_k(logits, split["poses"], dcfg.size)
+        print(f"pi0 top-1 within k on {name}: " +
+              ", ".join(f"{k} {v:.4f}" for k, v in acc[name].items()))
+    return acc
+
+
+def train_or_load_pi0(out: Path, seed: int, data_seed: int, splits: dict,
+                      dcfg: data.DataConfig, ncfg: pi0.NetConfig, bcfg: pi0.Pi0Config,
+                      retrain: bool = False) -> tuple[dict, dict]:
+    """pi0 params from OUT/pi0.msgpack if made with this exact config, else trained anew.
+
+    Returns (params, manifest); the manifest records top-1-within-k on every split.
+    """
+    path = out / "pi0.msgpack"
+    want = pi0_config_dict(seed, data_seed, dcfg, ncfg, bcfg)
+    if path.is_file() and not retrain:
+        params, manifest = load_pi0(path, ncfg, dcfg.size)
+        if manifest.get("config") == want:
+            print(f"reusing pi0 from {path}")
+            manifest = dict(manifest, top1_within_k=_accuracies(params, ncfg, splits, dcfg))
+            return params, manifest
+    started = time.time()
+    tr = splits["pi0"]
+    n = len(tr["poses"])
+    steps = bcfg.epochs * (n // bcfg.batch_size)
+    print(f"training pi0 (DSOM-style, {bcfg.epochs} epochs, batch {bcfg.batch_size}) on {n} "
+          f"scans of {len(tr['maps'])} maps at {dcfg.size}x{dcfg.size}")
+    with host_progress(steps, "pi0 BC steps") as tick:
+        train = pi0.make_bc_train(ncfg, bcfg, dcfg.size, n, progress=tick)
+        params, losses = train(jax.random.PRNGKey(seed), tr["maps"], tr["map_index"],
+                               tr["poses"], tr["scans"])
+    train_s = time.time() - started
+    acc = _accuracies(params, ncfg, splits, dcfg)
+    manifest = artifacts.make_manifest(
+        TASK, seed, want, started, role="pi0", top1_within_k=acc,
+        epoch_losses=losses.tolist(), train_seconds=round(train_s, 1),
+        data_hashes={k: data.split_hash(v) for k, v in splits.items()})
+    artifacts.save_checkpoint(path, params, manifest)
+    print(f"wrote {path} ({train_s:.0f} s of training)")
+    return params, manifest

@@ -1,0 +1,188 @@
+"""Localization as an engine task: the k x k check, the k x k memory footprint, FA heads.
+
+Actions are flat cells a = r * W + c of the H x W map (A = H * W).
+  assess:    passed iff max(|r - r*|, |c - c*|) <= k // 2 (a pure formula; cost 1 if passed)
+  footprint: the k x k neighbourhood of the failed cell (clipped at the borders)
+  memory:    binary m_t [A], ones with every failed neighbourhood zeroed (Appendix A-3)
+Heads (Appendix A-3 and B; E_o(o) = pi0's full-resolution decoder features f [H, W, c1],
+cached once per sample; D starts as pi0's head):
+  FMP-1    Q = D(f * m_t)                          identity (broadcast) E_m
+  FMP-1.5  Q = D(f * m_t * (1 + E_m(m_t)))         E_m: the map-encoder architecture on m_t
+                                                   (at H/4), zero-initialised, upsampled
+  FMP-2    Q = D(f * (1 + G(GRU(e, h))))           e = E_o'(f) at t=0, E_m(m_t) after: two
+                                                   conv encoders of one architecture at H/4,
+                                                   a per-cell GRU at H/4, G zero-initialised
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fapl_jax.dqn import DQNConfig
+from fapl_jax.heads import FMP1
+from fapl_jax.policies import QFunction, q_from_module
+from fapl_jax.spec import EpisodeSpec
+from tasks.localization.pi0 import Head, avg_pool, conv, upsample
+
+MAX_TRIALS = 5
+KS = (5, 9, 15)
+FA_METHODS = ("FMP-1", "FMP-1.5", "FMP-2")
+
+# Appendix A-3: Adam, smooth L1 (Huber), lr 1e-3, gamma 0.2, reward 1 on a passed check.
+# The paper prints the weight decay as 2^-6; like the classification task we read it as a
+# typeset 2e-6 (2^-6 = 0.016 of coupled L2 under Adam would erase the pretrained head).
+# Sizes fit the 2-core CPU: 16 episodes collected and 16 replayed per update. Epsilon starts
+# at 0.5, not 1: a uniform draw over 16384 cells almost never passes, and D starts from pi0.
+DEFAULT_DQN = DQNConfig(
+    num_updates=300, episodes_per_update=16, batch_episodes=16, buffer_episodes=4096,
+    gamma=0.2, loss="huber", optimizer="adam", learning_rate=1e-3, b1=0.9, b2=0.999,
+    weight_decay=2e-6, eps_start=0.5, eps_end=0.05, eps_decay_fraction=0.5,
+    target_update_every=50,
+)
+
+
+def check_k(k: int, size: int) -> None:
+    from fapl_jax.errors import UserError
+
+    if k < 1 or k % 2 == 0 or k > size:
+        raise UserError(f"--k {k}: use an odd neighbourhood size between 1 and {size} "
+                        f"(the paper's are {', '.join(map(str, KS))})")
+
+
+def make_assess(k: int, width: int) -> Callable:
+    """(true cell [2] int32, action [] int32) -> (passed [] bool, cost [] float32)."""
+
+    def assess(true_cell, action):
+        r, c = action // width, action % width
+        passed = jnp.maximum(jnp.abs(r - true_cell[0]), jnp.abs(c - true_cell[1])) <= k // 2
+        return passed, jnp.where(passed, 1.0, jnp.inf).astype(jnp.float32)
+
+    return assess
+
+
+def make_footprint(k: int, height: int, width: int) -> Callable:
+    """action [] int32 -> [H * W] bool, the k x k neighbourhood of the cell (border-clipped)."""
+    rows = jnp.arange(height * width) // width
+    cols = jnp.arange(height * width) % width
+
+    def footprint(action):
+        r, c = action // width, action % width
+        return (jnp.abs(rows - r) <= k // 2) & (jnp.abs(cols - c) <= k // 2)
+
+    return footprint
+
+
+def episode_spec(k: int, size: int) -> EpisodeSpec:
+    """size x size map, k x k check and footprint, binary memory, T = 5, reward 1 on pass."""
+    return EpisodeSpec(num_actions=size * size, max_trials=MAX_TRIALS, memory="binary",
+                       assess=make_assess(k, size), footprint=make_footprint(k, size, size))
+
+
+def make_samples(features: np.ndarray, logits: np.ndarray, poses: np.ndarray) -> dict:
+    """Engine samples: features [N, H, W, c] (E_o(o), float16), logits [N, H*W], poses [N, 2].
+
+    obs = {"prior": logits, "features": features}; assess = the true cell [N, 2] int32.
+    """
+    return {"obs": {"prior": jnp.asarray(logits, jnp.float32),
+                    "features": jnp.asarray(features)},
+            "assess": jnp.asarray(poses, jnp.int32)}
+
+
+class MemoryToMap(nn.Module):
+    """Identity E_m: m_t [H*W] -> [H, W, 1] (broadcast over the feature channels)."""
+
+    size: int
+
+    @nn.compact
+    def __call__(self, memory):
+        return memory.reshape(self.size, self.size, 1)
+
+
+class CoarseEncoder(nn.Module):
+    """The map-encoder architecture (conv, pool, conv, pool, conv) on x [H/4, W/4, c_in]
+    -> [H/4, W/4, out] via a nearest-upsampled, zero-initialised projection."""
+
+    widths: tuple[int, int, int]
+    out: int
+
+    @nn.compact
+    def __call__(self, x):
+        h = nn.relu(conv(self.widths[0])(x))
+        h = nn.max_pool(h, (2, 2), strides=(2, 2)) if h.shape[0] >= 8 else h
+        h = nn.relu(conv(self.widths[1])(h))
+        h = nn.relu(conv(self.widths[2], dilation=2)(h))
+        h = upsample(h, x.shape[0] // h.shape[0])
+        return nn.Dense(self.out, kernel_init=nn.initializers.zeros)(h)
+
+
+class LearnedMemoryEncoder(nn.Module):
+    """FMP-1.5's E_m: m_t [H*W] -> m_t * (1 + z) [H, W, c], z from CoarseEncoder(m_t at H/4)."""
+
+    size: int
+    channels: int
+    widths: tuple[int, int, int] = (8, 16, 32)
+
+    @nn.compact
+    def __call__(self, memory):
+        m = memory.reshape(self.size, self.size, 1)
+        z = CoarseEncoder(self.widths, self.channels)(avg_pool(m, 4))
+        return m * (1.0 + upsample(z, 4))
+
+
+class RecurrentMemoryPolicy(nn.Module):
+    """FMP-2 for heat maps: Q = D(f * (1 + G(h'))), (h', carry) = GRU(e, h) per H/4 cell.
+
+    e = E_o'(avgpool(f)) at t = 0, E_m(avgpool(m_t)) after (one architecture, two sets of
+    weights). carry: [H/4 * W/4, hidden]. G is zero-initialised, so training starts at pi0.
+    """
+
+    size: int
+    channels: int
+    hidden: int = 8
+
+    @nn.compact
+    def __call__(self, features, memory, first, carry):
+        f = features.astype(jnp.float32)
+        m = memory.reshape(self.size, self.size, 1)
+        e_obs = CoarseEncoder((8, 16, self.hidden), self.hidden, name="obs_encoder")(
+            avg_pool(f, 4))
+        e_mem = CoarseEncoder((8, 16, self.hidden), self.hidden, name="memory_encoder")(
+            avg_pool(m, 4))
+        e = jnp.where(first, e_obs, e_mem).reshape(-1, self.hidden)
+        carry, h = nn.GRUCell(features=self.hidden, name="gru")(carry, e)
+        g = nn.Dense(self.channels, kernel_init=nn.initializers.zeros, name="gate")(h)
+        g = upsample(g.reshape(self.size // 4, self.size // 4, self.channels), 4)
+        q = Head(self.channels, name="decoder")(f * (1.0 + g))
+        return q.astype(jnp.float32), carry
+
+
+def fa_qfunction(method: str, size: int, channels: int) -> QFunction:
+    """The QFunction of FMP-1 / FMP-1.5 / FMP-2 for size x size maps, c = channels."""
+    if method == "FMP-1":
+        module = FMP1(memory_encoder=MemoryToMap(size), decoder=Head(channels))
+        return q_from_module(module, lambda: ())
+    if method == "FMP-1.5":
+        module = FMP1(memory_encoder=LearnedMemoryEncoder(size, channels),
+                      decoder=Head(channels))
+        return q_from_module(module, lambda: ())
+    if method == "FMP-2":
+        module = RecurrentMemoryPolicy(size, channels)
+        hidden, cells = module.hidden, (size // 4) ** 2
+        return q_from_module(module, lambda: jnp.zeros((cells, hidden), jnp.float32))
+    raise ValueError(f"unknown FA method {method!r}: use one of {FA_METHODS}")
+
+
+def init_from_pi0(qf: QFunction, obs0: dict, head_params: Any) -> Callable:
+    """init_params(key) for DQN: fresh params with ``decoder`` replaced by pi0's head."""
+
+    def init_params(key):
+        params = dict(qf.init(key, obs0))
+        params["decoder"] = head_params
+        return params
+
+    return init_params
