@@ -144,13 +144,14 @@ def test_fmp_heads_shapes():
     f2 = task.fmp2(a)
     p2 = f2.init(jax.random.PRNGKey(0), obs)
     chex.assert_tree_all_finite(p2)
-    q2, c2 = jax.jit(f2.apply)(p2, obs, memory, jnp.array(True), f2.init_carry())
+    apply2 = jax.jit(f2.apply)
+    q2, c2 = apply2(p2, obs, memory, jnp.array(True), f2.init_carry())
     chex.assert_shape([q2, c2], (a,))
     chex.assert_type([q2, c2], jnp.float32)
     chex.assert_tree_all_finite((q2, c2))
     # FMP-2 reads E_o(o) at the first trial and m_t afterwards
-    q_first, _ = f2.apply(p2, obs, jnp.zeros(a), jnp.array(True), f2.init_carry())
-    q_later, _ = f2.apply(p2, obs, jnp.zeros(a), jnp.array(False), f2.init_carry())
+    q_first, _ = apply2(p2, obs, jnp.zeros(a), jnp.array(True), f2.init_carry())
+    q_later, _ = apply2(p2, obs, jnp.zeros(a), jnp.array(False), f2.init_carry())
     np.testing.assert_allclose(q_first, q2, rtol=1e-5)
     assert not np.allclose(q_first, q_later)
 
@@ -168,3 +169,14 @@ def test_pi0_trains_and_is_deterministic(splits):
     params2, losses2 = pi0.train_pi0(jax.random.PRNGKey(0), x, y, cfg)
     chex.assert_trees_all_equal(params2, params)
     np.testing.assert_array_equal(losses2, losses)
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
+    "tasks/classification/data.py load_logits_file: an .npz with 0 samples passes the shape "
+    "checks and labels.min() then raises numpy's ValueError (a traceback), not a UserError"))
+def test_load_logits_file_with_no_samples_is_a_user_error(tmp_path):
+    path = _write(tmp_path / "empty.npz", logits=np.zeros((0, 3), np.float32),
+                  labels=np.zeros(0, np.int64))
+    with pytest.raises(UserError) as exc:
+        data.load_logits_file(path, "--train-logits")
+    assert str(path) in str(exc.value)

@@ -12,7 +12,7 @@ from fapl_jax import policies
 from fapl_jax.episode import (EpisodeState, Policy, StepRecord, batch_rollout, replay_memory,
                               reset, rollout, step)
 from fapl_jax.spec import EpisodeSpec
-from tests.conftest import one_sample, table_samples
+from tests.conftest import table_samples
 
 A = 6
 

@@ -92,3 +92,12 @@ def test_record_failure_vmaps_over_samples():
 def test_unknown_kind_raises():
     with pytest.raises(ValueError, match="unknown memory kind"):
         init_memory("ternary", jnp.zeros(3))
+
+
+def test_normalized_without_a_failure_is_left_exactly_unchanged():
+    """An all-False footprint (a passed or not-live trial) must not renormalize."""
+    m = jnp.array([0.5, 0.25, 0.0, 0.125])  # sums to 0.875: renormalizing would change it
+    out = record_failure("normalized", m, jnp.zeros((4,), bool))
+    np.testing.assert_array_equal(out, m)
+    m0 = init_memory("normalized", jax.random.normal(jax.random.PRNGKey(3), (9,)))
+    np.testing.assert_array_equal(record_failure("normalized", m0, jnp.zeros((9,), bool)), m0)

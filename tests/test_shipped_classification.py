@@ -31,7 +31,7 @@ def test_cli_default_points_at_shipped_folder():
     assert cli.SHIPPED.resolve() == SHIPPED.resolve()
 
 
-def test_manifest_matches_the_code_defaults(manifest, train_script):
+def test_manifest_matches_the_code_defaults(manifest):
     assert manifest["task"] == "classification" and manifest["role"] == "fmp2"
     assert manifest["source"] == {"kind": "digits"}
     assert manifest["num_actions"] == data.NUM_CLASSES
