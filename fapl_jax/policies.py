@@ -22,6 +22,18 @@ def masked_argmax(scores: Array, tried: Array) -> Array:
     return jnp.argmax(jnp.where(tried, -jnp.inf, scores)).astype(jnp.int32)
 
 
+def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Array:
+    """argmax of ``scores`` over untried actions; exact ties go to the highest ``tiebreak``.
+
+    Q-policies break ties by pi0's scores: e.g. classification's FMP-1, Q = softmax(pi0) * m,
+    underflows to exact zeros far down pi0's ranking, where plain argmax would take the lowest
+    index instead of pi0's next choice. scores, tiebreak: [A] float, tried: [A] bool.
+    """
+    masked = jnp.where(tried, -jnp.inf, scores)
+    best = (masked == masked.max()) & ~tried
+    return jnp.argmax(jnp.where(best, tiebreak, -jnp.inf)).astype(jnp.int32)
+
+
 def random_untried(key: Array, tried: Array) -> Array:
     """Uniform draw among untried actions. tried: [A] bool -> [] int32."""
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
@@ -103,7 +115,7 @@ def greedy_policy(qf: QFunction) -> Policy:
 
     def select(params, obs, memory, tried, carry, key):
         q, carry = qf.apply(params, obs, memory, ~tried.any(), carry)
-        return masked_argmax(q, tried), carry
+        return masked_argmax_tiebreak(q, obs["prior"], tried), carry
 
     return Policy(select=select, init_carry=qf.init_carry, stochastic=False)
 
@@ -116,7 +128,8 @@ def epsilon_greedy_policy(qf: QFunction) -> Policy:
         q, carry = qf.apply(q_params, obs, memory, ~tried.any(), carry)
         k_explore, k_action = jax.random.split(key)
         explore = jax.random.uniform(k_explore) < epsilon
-        action = jnp.where(explore, random_untried(k_action, tried), masked_argmax(q, tried))
+        greedy = masked_argmax_tiebreak(q, obs["prior"], tried)
+        action = jnp.where(explore, random_untried(k_action, tried), greedy)
         return action, carry
 
     return Policy(select=select, init_carry=qf.init_carry)

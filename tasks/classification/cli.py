@@ -69,8 +69,8 @@ def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits)
 def train(args: argparse.Namespace) -> None:
     started = time.time()
     out = Path(args.out)
-    if args.num_updates < 1 or args.seeds < 1:
-        raise UserError("--num-updates and --seeds must be >= 1")
+    if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
+        raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
     if args.train_logits:
         fa_logits, fa_labels = data.load_logits_file(args.train_logits, "--train-logits")
         if args.test_logits:
@@ -157,6 +157,8 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
 
 def evaluate(args: argparse.Namespace) -> None:
     started = time.time()
+    if args.eval_seeds < 1:
+        raise UserError(f"--eval-seeds {args.eval_seeds}: must be >= 1")
     ckpt = Path(args.checkpoints)
     samples, fmp2_params, train_manifest, split = _load_run(ckpt, args.test_logits)
     num_actions = samples["obs"]["prior"].shape[1]

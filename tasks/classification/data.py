@@ -54,6 +54,8 @@ def load_logits_file(path: str | Path, flag: str) -> tuple[np.ndarray, np.ndarra
     if logits.ndim != 2 or logits.shape[1] < 2 or not np.issubdtype(logits.dtype, np.floating):
         raise UserError(f"{flag} {path}: logits has shape {logits.shape} dtype {logits.dtype}, "
                         f"expected [N, C>=2] float; {fix}")
+    if logits.shape[0] == 0:
+        raise UserError(f"{flag} {path}: has no samples (logits is {logits.shape}); {fix}")
     if labels.shape != (logits.shape[0],) or not np.issubdtype(labels.dtype, np.integer):
         raise UserError(f"{flag} {path}: labels has shape {labels.shape} dtype {labels.dtype}, "
                         f"expected [{logits.shape[0]}] int; {fix}")

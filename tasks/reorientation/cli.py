@@ -167,6 +167,8 @@ def evaluate(args: argparse.Namespace) -> None:
     from tasks.reorientation import analysis
 
     started = time.time()
+    if args.eval_seeds < 1:
+        raise UserError(f"--eval-seeds {args.eval_seeds}: must be >= 1")
     ckpt = Path(args.checkpoints)
     test, samples, fa, train_manifest, c_ref = _load_run(ckpt, args.tables)
     spec = task.episode_spec(c_ref)
