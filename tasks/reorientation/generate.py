@@ -51,6 +51,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--planner-seed", type=int, default=0)
     p.add_argument("--max-edge-checks", type=int, default=PlannerConfig.max_edge_checks)
     p.add_argument("--objects", default=None, help="folder of .obj/.stl meshes instead of the 21 built-in models")
+    p.add_argument("--cache", default=None, help="grasp-set cache folder (default <out>/cache); content-addressed")
     p.add_argument("--no-merge", action="store_true", help="only write shards")
     p.add_argument("--merge-partial", action="store_true", help="merge the shards that exist, even if some are missing")
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (for tests)")
@@ -132,7 +133,7 @@ def generate(a: argparse.Namespace) -> dict:
     if a.max_shards is not None:
         todo = todo[: a.max_shards]
     jobs = [(k, k * a.shard_size, min((k + 1) * a.shard_size, a.num_samples), a.out) for k in todo]
-    cache = os.path.join(a.out, "cache")
+    cache = a.cache or os.path.join(a.out, "cache")
     cfg_kwargs = {"name": a.planner, "max_edge_checks": a.max_edge_checks}
     init = (a.objects, cache, cfg_kwargs, a.seed, SPLIT_ID[a.split], a.planner_seed)
     t0 = time.time()

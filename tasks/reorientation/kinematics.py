@@ -67,9 +67,24 @@ def wrap(q: np.ndarray) -> np.ndarray:
 
 def _single(theta: np.ndarray, i: int) -> np.ndarray:
     """DH transform of joint ``i`` for angles ``theta [...]`` -> ``[..., 4, 4]``."""
-    q = np.zeros(np.shape(theta) + (6,))
-    q[..., i] = theta
-    return dh_transforms(q)[..., i, :, :]
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(ALPHA[i]), np.sin(ALPHA[i])
+    T = np.zeros(np.shape(theta) + (4, 4))
+    T[..., 0, 0], T[..., 0, 1], T[..., 0, 2], T[..., 0, 3] = ct, -st * ca, st * sa, A[i] * ct
+    T[..., 1, 0], T[..., 1, 1], T[..., 1, 2], T[..., 1, 3] = st, ct * ca, -ct * sa, A[i] * st
+    T[..., 2, 1], T[..., 2, 2], T[..., 2, 3] = sa, ca, D[i]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def rigid_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``[..., 4, 4]`` (R^T, -R^T t)."""
+    out = np.zeros(T.shape)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def ik(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +121,7 @@ def ik(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     T01 = _single(th1b, 0)
     T45 = _single(th5, 4)
     T56 = _single(th6, 5)
-    T14 = np.linalg.inv(T01) @ T[:, None, None] @ np.linalg.inv(T45 @ T56)   # [B,2,2,4,4]
+    T14 = rigid_inverse(T01) @ T[:, None, None] @ rigid_inverse(T45 @ T56)   # [B,2,2,4,4]
     p14x, p14y = T14[..., 0, 3], T14[..., 1, 3]               # joints 2-4 act in frame 1's x-y plane
     L2 = p14x ** 2 + p14y ** 2
     c3 = (L2 - a2 ** 2 - a3 ** 2) / (2 * a2 * a3)
@@ -117,7 +132,7 @@ def ik(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
            - np.arctan2(a3 * np.sin(th3), a2 + a3 * np.cos(th3)))
     T12 = _single(th2, 1)
     T23 = _single(th3, 2)
-    T34 = np.linalg.inv(T12 @ T23) @ T14[..., None, :, :]
+    T34 = rigid_inverse(T12 @ T23) @ T14[..., None, :, :]
     th4 = np.arctan2(T34[..., 1, 0], T34[..., 0, 0])
     shape = th3.shape
     q = np.stack([

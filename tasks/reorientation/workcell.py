@@ -35,7 +35,7 @@ HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 
 # ---------------------------------------------------------------- environment (axis-aligned boxes: lo, hi)
 # The arm's zero posture points along -x, so the workspace lies at x < 0 ("in front" = -x).
-TABLE = np.array([[-1.00, -1.00, -0.05], [0.60, 1.00, 0.0]])
+TABLE = np.array([[-1.20, -1.20, -0.05], [1.20, 1.20, 0.0]])      # bigger than the reach (1.1 m)
 OBSTACLES = {
     "back_wall": np.array([[-0.84, -0.75, 0.0], [-0.80, 0.75, 0.90]]),
     "shelf": np.array([[-0.80, -0.62, 0.27], [-0.50, -0.18, 0.29]]),
@@ -109,6 +109,11 @@ def robot_spheres(q: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray
 
 def spheres_vs_boxes(c: np.ndarray, r: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """Whether any sphere hits any box: centres ``[B, S, 3]``, radii ``[S]``, boxes ``[K, 2, 3]`` -> ``[B]``."""
+    if len(boxes) and np.array_equal(boxes[0], TABLE):
+        # the table top: within its x-y extent (which covers the whole reach) it is the half-space z < 0
+        return np.any(c[..., 2] < r, axis=1) | spheres_vs_boxes(c, r, boxes[1:])
+    if not len(boxes):
+        return np.zeros(len(c), bool)
     lo, hi = boxes[:, 0], boxes[:, 1]                                # [K, 3]
     d = np.maximum(np.maximum(lo - c[:, :, None], 0.0), c[:, :, None] - hi)   # [B, S, K, 3]
     return np.any(np.einsum("bski,bski->bsk", d, d) < (r * r)[None, :, None], axis=(1, 2))
