@@ -171,9 +171,6 @@ def test_pi0_trains_and_is_deterministic(splits):
     np.testing.assert_array_equal(losses2, losses)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "tasks/classification/data.py load_logits_file: an .npz with 0 samples passes the shape "
-    "checks and labels.min() then raises numpy's ValueError (a traceback), not a UserError"))
 def test_load_logits_file_with_no_samples_is_a_user_error(tmp_path):
     path = _write(tmp_path / "empty.npz", logits=np.zeros((0, 3), np.float32),
                   labels=np.zeros(0, np.int64))

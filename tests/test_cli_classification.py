@@ -244,25 +244,22 @@ def test_evaluate_logits_checkpoint_needs_matching_test_logits(logits_run, evalu
     _one_line_error(capsys, "NaN", str(bad))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "tasks/classification/cli.py evaluate: --eval-seeds is not checked; 0 runs RE/LPRE over "
-    "zero seeds and writes tsr NaN to results.json with exit 0 (a negative value crashes in "
-    "jax.random.split)"))
-def test_evaluate_with_zero_eval_seeds_is_exit_2(logits_run, logits_npz, evaluate_script,
-                                                 tmp_path, capsys):
+@pytest.mark.parametrize("seeds", ["0", "-1"])
+def test_evaluate_with_too_few_eval_seeds_is_exit_2(seeds, logits_run, logits_npz,
+                                                    evaluate_script, tmp_path, capsys):
+    """0 used to evaluate RE/LPRE over no seed and write tsr NaN with exit 0."""
     ckpt = logits_run[0] / "ckpt"
     rc = evaluate_script.main(["--task", "classification", "--checkpoints", str(ckpt),
-                               "--test-logits", str(logits_npz["test"]), "--eval-seeds", "0",
+                               "--test-logits", str(logits_npz["test"]), "--eval-seeds", seeds,
                                "--out", str(tmp_path / "eval")])
     assert rc == 2
     _one_line_error(capsys, "--eval-seeds")
+    assert not (tmp_path / "eval" / "results.json").exists()
 
 
-@pytest.mark.xfail(strict=True, raises=IndexError, reason=(
-    "tasks/classification/cli.py train/_digits_pi0: --pi0-epochs is not checked; 0 trains no "
-    "epoch and `float(losses[-1])` raises IndexError (a traceback) instead of exit 2"))
 def test_train_with_zero_pi0_epochs_is_exit_2(train_script, tmp_path, capsys):
     rc = train_script.main(["--task", "classification", "--pi0-epochs", "0", "--num-updates",
                             "1", "--seeds", "1", "--out", str(tmp_path / "o")])
     assert rc == 2
     _one_line_error(capsys, "--pi0-epochs")
+    assert not (tmp_path / "o" / "pi0.msgpack").exists()

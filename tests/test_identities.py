@@ -92,11 +92,13 @@ def test_fmp1_makes_exactly_sps_decisions(scale):
     np.testing.assert_array_equal(f_fm.t, f_sp.t)
 
 
-def test_fmp1_equals_sp_with_no_passing_action():
-    """All T decisions compared (nothing passes, so no episode ends early)."""
+@pytest.mark.parametrize("scale", [3.0, 60.0])
+def test_fmp1_equals_sp_with_no_passing_action(scale):
+    """All T decisions compared (nothing passes, so no episode ends early). At scale 60 most
+    of softmax(pi0) underflows to 0 in float32: the tie-break by pi0 must keep FMP-1 == SP."""
     a, n = 20, 2000
     spec = task.episode_spec(a)
-    samples = table_samples(jax.random.PRNGKey(13), n, a, 0, 3.0)
+    samples = table_samples(jax.random.PRNGKey(13), n, a, 0, scale)
     greedy1 = policies.greedy_policy(task.fmp1(a))
     _, r_sp = run_batch(spec, SP, None, samples, jax.random.PRNGKey(0))
     _, r_fm = run_batch(spec, greedy1, {}, samples, jax.random.PRNGKey(0))
@@ -104,13 +106,10 @@ def test_fmp1_equals_sp_with_no_passing_action():
     np.testing.assert_array_equal(r_fm.action, r_sp.action)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "FMP-1's Q = softmax(pi0) * m_t underflows to exact 0 in float32 once an untried "
-    "action's logit is ~100 below pi0's top-1; masked_argmax then breaks the all-zero tie by "
-    "lowest index, not by pi0 as SP does (fapl_jax/policies.py greedy_policy)"))
 def test_fmp1_equals_sp_when_softmax_underflows():
-    # The label (5) has the 2nd-highest logit: SP passes at trial 2; FMP-1 sees Q = 0 for
-    # every untried action after trial 1 and tries 1, 2, 3, 4 instead.
+    """FMP-1's Q = softmax(pi0) * m_t is exactly 0 in float32 for every untried action here
+    (logits ~120 below the top-1): Q-policies must break such ties by pi0, as SP ranks.
+    The label (5) has the 2nd-highest logit, so SP passes at trial 2."""
     logits = np.array([[0.0, -123.0, -122.0, -121.0, -120.0, -119.0]], np.float32)
     samples = task.make_samples(logits, np.array([5]))
     spec = task.episode_spec(6)

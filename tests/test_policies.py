@@ -113,6 +113,20 @@ def test_masked_argmax_and_random_untried():
     assert (np.asarray(draw(jax.random.split(jax.random.PRNGKey(1), 3000), only)) == 2).all()
 
 
+def test_masked_argmax_tiebreak():
+    q = jnp.array([0.0, 0.0, 0.0, 0.0, 1e-30])
+    prior = jnp.array([9.0, 1.0, 3.0, 2.0, -50.0])
+    tried = jnp.array([True, False, False, False, False])
+    tb = jax.jit(policies.masked_argmax_tiebreak)
+    chex.assert_type(tb(q, prior, tried), jnp.int32)
+    assert int(tb(q, prior, tried)) == 4  # a strict maximum of q wins whatever pi0 says
+    q = q.at[4].set(0.0)
+    assert int(tb(q, prior, tried)) == 2  # exact tie among untried: pi0's best untried
+    assert int(tb(q, prior, tried.at[2].set(True))) == 3
+    # tried actions never win, even with the highest q and prior
+    assert int(tb(jnp.array([5.0, 0.0, 0.0, 0.0, 0.0]), prior, tried)) == 2
+
+
 def test_eliminating_policy_skips_actions_the_memory_ruled_out():
     obs = {"prior": jnp.array([4.0, 3.0, 2.0, 1.0]), "features": jnp.zeros(4)}
     memory = jnp.array([1.0, 0.0, 1.0, 1.0])  # action 1 ruled out by a neighbour's failure
