@@ -1,0 +1,107 @@
+"""Generator: deterministic (workers, restarts), resumable, manifest; inspect CLI; bad input errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tasks.reorientation import feasibility as fz
+from tasks.reorientation.generate import main as generate_main
+from tasks.reorientation.tables import FIELDS, load_split, load_table
+
+N, SHARD = 2, 1
+FLAGS = ["--split", "test", "--num-samples", str(N), "--shard-size", str(SHARD), "--seed", "7"]
+
+
+def _run(args):
+    """Run the generator CLI in a subprocess (it ends with os._exit); returns the completed process."""
+    return subprocess.run([sys.executable, "-m", "tasks.reorientation.generate", *args],
+                          capture_output=True, text=True, timeout=600, cwd=os.getcwd())
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gen")
+    cache = str(root / "cache")
+    one = _run(FLAGS + ["--workers", "1", "--out", str(root / "one"), "--final-dir", str(root / "final1"),
+                        "--cache", cache])
+    assert one.returncode == 0, one.stderr[-2000:]
+    two = _run(FLAGS + ["--workers", "2", "--out", str(root / "two"), "--final-dir", str(root / "final2"),
+                        "--cache", cache, "--max-shards", "1"])          # stops after 1 of 2 shards ...
+    assert two.returncode == 0, two.stderr[-2000:]
+    partial = sorted(os.listdir(root / "two"))
+    again = _run(FLAGS + ["--workers", "2", "--out", str(root / "two"), "--final-dir", str(root / "final2"),
+                          "--cache", cache])                            # ... and resumes
+    assert again.returncode == 0, again.stderr[-2000:]
+    return root, partial
+
+
+def test_resume_and_workers_give_the_same_table(runs):
+    root, partial = runs
+    assert sum(f.startswith("shard-") for f in partial) == 1
+    a, ma = load_split("test", str(root / "final1"))
+    b, mb = load_split("test", str(root / "final2"))
+    assert len(a["index"]) == N
+    for k in FIELDS:
+        if k != "cpu_seconds":
+            assert np.array_equal(a[k], b[k]), k
+    entry = ma["splits"]["test"]
+    assert entry["complete"] and entry["num_samples"] == N and entry["seed"] == 7
+    for key in ("command", "wall_seconds", "stats"):
+        assert key in entry
+    for key in ("object_names", "object_set_hash", "versions", "reason_codes", "generator_version"):
+        assert key in ma
+    assert len(ma["object_names"]) == 21 and ma["versions"]["ompl"]
+
+
+def test_table_semantics(runs):
+    root, _ = runs
+    t = load_table(str(root / "final1" / "test.npz"))
+    assert not t["direct_passed"].any()                                  # accepted samples need a reorientation
+    assert np.all(t["initial_pose_idx"] != t["target_pose_idx"])
+    assert np.all(np.isfinite(t["cost"]) == t["passed"]) and np.all(t["cost"][t["passed"]] > 0)
+    assert np.all((t["grasp1"] >= 0) == t["passed"]) and np.all((t["grasp2"] >= 0) == t["passed"])
+    # candidate j sits at spot j // 5 with the (pose, yaw) combination j % 5
+    from tasks.reorientation.workcell import SPOTS
+    xy = t["candidate_pose"][:, :, :2, 3].reshape(N, 5, 5, 2)          # object origin = centre of mass
+    assert np.allclose(xy, SPOTS[None, :, None].astype(np.float32), atol=1e-6)
+    assert np.allclose(t["candidate_pose_idx"].reshape(N, 5, 5), t["candidate_pose_idx"][:, None, :5])
+
+
+def test_sample_is_a_pure_job(runs):
+    """Sample i recomputed alone, in this process, equals the generator's row (depends on (seed, i) only)."""
+    root, _ = runs
+    t = load_table(str(root / "final1" / "test.npz"))
+    fz.GRASP_CACHE_DIR = str(root / "cache")
+    from tasks.reorientation.objects import builtin_objects
+    s = fz.run_sample(7, 1, builtin_objects(), split=1)
+    assert s.object_id == t["object_id"][1]
+    assert np.array_equal(s.passed, t["passed"][1]) and np.array_equal(s.reason, t["reason"][1])
+    assert np.allclose(s.cost, t["cost"][1])
+
+
+def test_inspect_prints_and_draws(runs, tmp_path):
+    root, _ = runs
+    png = str(tmp_path / "s.png")
+    r = subprocess.run([sys.executable, "-m", "tasks.reorientation.inspect", "--tables", str(root / "final1"),
+                        "--split", "test", "--sample", "0", "--png", png, "--seed", "0"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "passed" in r.stdout and os.path.getsize(png) > 10000
+    assert len([ln for ln in r.stdout.splitlines() if ln[:2].strip().isdigit()]) == 25
+    bad = subprocess.run([sys.executable, "-m", "tasks.reorientation.inspect", "--tables", str(root / "final1"),
+                          "--split", "test", "--sample", "99"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "out of range" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_bad_input_one_line_errors(tmp_path):
+    r = _run(["--split", "test", "--num-samples", "1", "--objects", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and "--objects" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    (tmp_path / "o2").mkdir()
+    (tmp_path / "o2" / "shard-00000.npz").write_bytes(b"garbage")
+    r = _run(["--split", "test", "--num-samples", "1", "--out", str(tmp_path / "o2"), "--final-dir", str(tmp_path / "f")])
+    last = r.stderr.strip().splitlines()[-1]            # (the lines before it are the progress bar)
+    assert r.returncode != 0 and "shard-00000.npz" in last and "rerun the generator" in last
