@@ -57,7 +57,11 @@ def test_fcl_gripper_and_carried_object():
     G2 = G.copy()
     G2[1, 3] = 0.04
     assert ch.gripper_hits_object(G2 @ wc.T_TCP_FLANGE)
-    # the cube carried by that grasp at the home posture is clear; lowered under the table it is not
-    F = fk(wc.HOME[None])
-    assert not ch.carried_hits(wc.HOME[None], G)[0]
-    assert F[0, 2, 3] > 0.3
+    # the cube carried by that grasp is clear 30 cm above the table, and hits it when held 1 cm above it
+    for z, expected in ((0.30, False), (0.01, True)):
+        tcp = np.eye(4)
+        tcp[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        tcp[:3, 3] = (-0.5, 0.0, z)
+        q, ok = ik((tcp @ wc.T_TCP_FLANGE)[None])
+        assert ok[0].any()
+        assert bool(ch.carried_hits(q[0][ok[0]][:1], G)[0]) == expected
