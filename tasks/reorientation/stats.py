@@ -66,3 +66,31 @@ def table_stats(t: dict[str, np.ndarray]) -> dict:
         "planner_guard_hits_total": int(t["guard_hits"].sum()),
         "objects_count": np.bincount(t["object_id"].astype(int)).tolist(),
     }
+
+
+def main(argv=None) -> int:
+    """``python -m tasks.reorientation.stats [--tables DIR]``: print each split's statistics as JSON."""
+    import argparse
+    import json
+    import sys
+
+    from .tables import TableError, load_split
+    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.stats", description=main.__doc__)
+    p.add_argument("--tables", default="data/reorientation/tables")
+    p.add_argument("--split", action="append", choices=["train", "test"], default=None)
+    p.add_argument("--seed", type=int, default=0, help="unused (the statistics are exact); kept for CLI uniformity")
+    a = p.parse_args(argv)
+    out = {}
+    for split in a.split or ["train", "test"]:
+        try:
+            t, _ = load_split(split, a.tables)
+        except TableError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        out[split] = table_stats(t)
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
