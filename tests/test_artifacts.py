@@ -159,3 +159,11 @@ def test_verify_files(tmp_path):
     with pytest.raises(UserError) as exc:
         artifacts.verify_files(tmp_path, hashes, "rebuild it")
     _assert_one_line_naming(exc, a, "missing")
+
+
+def test_json_is_strict_with_nan_as_null(tmp_path):
+    path = tmp_path / "r.json"
+    artifacts.atomic_write_json(path, {"tns": float("nan"), "x": [1.0, float("inf")], "k": 2})
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"tns": None, "x": [1.0, None], "k": 2}

@@ -263,3 +263,11 @@ def test_train_with_zero_pi0_epochs_is_exit_2(train_script, tmp_path, capsys):
     assert rc == 2
     _one_line_error(capsys, "--pi0-epochs")
     assert not (tmp_path / "o" / "pi0.msgpack").exists()
+
+
+def test_evaluate_digits_checkpoint_refuses_test_logits(evaluate_script, logits_npz, tmp_path,
+                                                        capsys):
+    rc = evaluate_script.main(["--task", "classification", "--test-logits",
+                               str(logits_npz["test"]), "--out", str(tmp_path)])
+    assert rc == 2
+    _one_line_error(capsys, "--test-logits", "digits")

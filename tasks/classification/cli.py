@@ -138,6 +138,9 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
         logits, labels = data.load_logits_file(test_logits_path, "--test-logits")
         split = str(test_logits_path)
     else:
+        if test_logits_path:
+            raise UserError(f"--test-logits given, but --checkpoints {ckpt} was trained on the "
+                            "bundled digits: drop --test-logits or pass a logits-trained folder")
         splits = data.load_digits_splits()
         template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["test"][0][:1])["params"]
         params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", template, TASK)
