@@ -81,7 +81,7 @@ class PlanStats:
     ompl_calls: int = 0
     ompl_solved: int = 0
     guard_hits: int = 0
-    seconds_ompl: float = 0.0
+    seconds_ompl: float = 0.0          # CPU seconds inside OMPL solve (process time)
     extra: dict = field(default_factory=dict)
 
 
@@ -139,7 +139,7 @@ def _ompl_plan(valid: Valid, q0: np.ndarray, q1: np.ndarray, seed: int, cfg: Pla
         planner.setRange(cfg.range)
     planner.setProblemDefinition(pdef)
     planner.setup()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     guard = [False]
 
     def stop() -> bool:
@@ -150,7 +150,7 @@ def _ompl_plan(valid: Valid, q0: np.ndarray, q1: np.ndarray, seed: int, cfg: Pla
 
     status = planner.solve(ob.PlannerTerminationCondition(stop))
     stats.ompl_calls += 1
-    stats.seconds_ompl += time.perf_counter() - t0
+    stats.seconds_ompl += time.process_time() - c0
     stats.guard_hits += int(guard[0])
     if not pdef.hasExactSolution():
         return None
