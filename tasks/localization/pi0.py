@@ -196,7 +196,8 @@ def kl_loss(logits: jax.Array, target: jax.Array) -> jax.Array:
     """Mean over the batch of KL(target || softmax(logits)). [B, A], [B, A] -> []."""
     logp = jax.nn.log_softmax(logits, -1)
     ent = jnp.where(target > 0, target * jnp.log(jnp.where(target > 0, target, 1.0)), 0.0)
-    return (ent - target * logp).sum(-1).mean()
+    cross = jnp.where(target > 0, target * logp, 0.0)
+    return (ent - cross).sum(-1).mean()
 
 
 def init_pi0(key: jax.Array, cfg: NetConfig, size: int) -> dict:

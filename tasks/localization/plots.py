@@ -27,7 +27,8 @@ def _locate(case: int, splits: dict) -> tuple[str, int]:
 
 
 def _heat_maps(method: str, qf, params, spec, sample: dict) -> tuple[np.ndarray, dict]:
-    """Per-trial scores [T, A] (untried cells; -inf elsewhere) and the episode's record."""
+    """Per-trial scores [T, A] (log pi0 for SP/SP-k, log Q for the FA heads; -inf on
+    cells the policy rules out) and the episode's record."""
     if qf is None:
         policy = {"SP": policies.sorting_policy(), "SP-k": policies.eliminating_policy()}[method]
     else:
@@ -39,7 +40,8 @@ def _heat_maps(method: str, qf, params, spec, sample: dict) -> tuple[np.ndarray,
         scores = jnp.broadcast_to(jax.nn.log_softmax(sample["obs"]["prior"]), (t, spec.num_actions))
         masked = tried[:t] | ((mems[:t] <= 0) if method == "SP-k" else False)
     else:
-        scores = unroll_q(qf, params, sample["obs"], mems[:t], tried[:t])
+        q = unroll_q(qf, params, sample["obs"], mems[:t], tried[:t])
+        scores = jnp.log(jnp.maximum(q, 1e-12))  # log Q: same colour scale as log pi0
         masked = tried[:t]
     return np.asarray(jnp.where(masked, -jnp.inf, scores)), jax.tree_util.tree_map(np.asarray, rec)
 

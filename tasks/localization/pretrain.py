@@ -58,8 +58,12 @@ def train_or_load_pi0(out: Path, seed: int, data_seed: int, splits: dict,
         params, manifest = load_pi0(path, ncfg, dcfg.size)
         if manifest.get("config") == want:
             print(f"reusing pi0 from {path}")
-            manifest = dict(manifest, top1_within_k=_accuracies(params, ncfg, splits, dcfg))
-            return params, manifest
+            same = {n for n, sp in splits.items()
+                    if manifest.get("data_hashes", {}).get(n) == data.split_hash(sp)}
+            acc = {n: manifest["top1_within_k"][n] for n in same}
+            acc.update(_accuracies(params, ncfg, {n: sp for n, sp in splits.items()
+                                                  if n not in same}, dcfg))
+            return params, dict(manifest, top1_within_k=acc)
     started = time.time()
     tr = splits["pi0"]
     n = len(tr["poses"])

@@ -6,6 +6,7 @@ Actions are flat cells a = r * W + c of the H x W map (A = H * W).
   memory:    binary m_t [A], ones with every failed neighbourhood zeroed (Appendix A-3)
 Heads (Appendix A-3 and B; E_o(o) = pi0's full-resolution decoder features f [H, W, c1],
 cached once per sample; D starts as pi0's head):
+  (D = CalibratedHead: sigmoid(alpha * log_softmax(Head(.)) + beta), Head from pi0)
   FMP-1    Q = D(f * m_t)                          identity (broadcast) E_m
   FMP-1.5  Q = D(f * m_t * (1 + E_m(m_t)))         E_m: the map-encoder architecture on m_t
                                                    (at H/4), zero-initialised, upsampled
@@ -157,18 +158,41 @@ class RecurrentMemoryPolicy(nn.Module):
         carry, h = nn.GRUCell(features=self.hidden, name="gru")(carry, e)
         g = nn.Dense(self.channels, kernel_init=nn.initializers.zeros, name="gate")(h)
         g = upsample(g.reshape(self.size // 4, self.size // 4, self.channels), 4)
-        q = Head(self.channels, name="decoder")(f * (1.0 + g))
+        q = CalibratedHead(self.channels, name="decoder")(f * (1.0 + g))
         return q.astype(jnp.float32), carry
+
+
+Q_OFFSET = 3.0  # initial beta: sigmoid(log p + 3) ~ 0.5 at a typical pi0 peak (p ~ 0.05)
+
+
+class CalibratedHead(nn.Module):
+    """D for the FA heads: Q = sigmoid(alpha * log_softmax(Head(e)) + beta) [H * W].
+
+    Head starts as pi0's head, alpha = 1, beta = Q_OFFSET: the Q-values start in [0, 1] (the
+    range of the 0/1 rewards) and rank cells exactly as pi0's heat map renormalized over what
+    the masked features leave -- DQN then starts from pi0's ranking instead of first having to
+    shrink logits of scale ~10 onto 0/1 targets (measured: with raw logits as Q, lr 1e-3
+    made FMP-1 collect worse while epsilon fell, 0.95 -> 0.82 success at k = 15).
+    """
+
+    width: int
+
+    @nn.compact
+    def __call__(self, e):
+        z = jax.nn.log_softmax(Head(self.width, name="head")(e))
+        alpha = self.param("alpha", nn.initializers.ones, ())
+        beta = self.param("beta", nn.initializers.constant(Q_OFFSET), ())
+        return jax.nn.sigmoid(alpha * z + beta)
 
 
 def fa_qfunction(method: str, size: int, channels: int) -> QFunction:
     """The QFunction of FMP-1 / FMP-1.5 / FMP-2 for size x size maps, c = channels."""
     if method == "FMP-1":
-        module = FMP1(memory_encoder=MemoryToMap(size), decoder=Head(channels))
+        module = FMP1(memory_encoder=MemoryToMap(size), decoder=CalibratedHead(channels))
         return q_from_module(module, lambda: ())
     if method == "FMP-1.5":
         module = FMP1(memory_encoder=LearnedMemoryEncoder(size, channels),
-                      decoder=Head(channels))
+                      decoder=CalibratedHead(channels))
         return q_from_module(module, lambda: ())
     if method == "FMP-2":
         module = RecurrentMemoryPolicy(size, channels)
@@ -178,11 +202,11 @@ def fa_qfunction(method: str, size: int, channels: int) -> QFunction:
 
 
 def init_from_pi0(qf: QFunction, obs0: dict, head_params: Any) -> Callable:
-    """init_params(key) for DQN: fresh params with ``decoder`` replaced by pi0's head."""
+    """init_params(key) for DQN: fresh params with the decoder's Head set to pi0's head."""
 
     def init_params(key):
         params = dict(qf.init(key, obs0))
-        params["decoder"] = head_params
+        params["decoder"] = dict(params["decoder"], head=head_params)
         return params
 
     return init_params

@@ -1,0 +1,78 @@
+"""Shapes and numerics through pi0 and every FA head (32 x 32 maps)."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fapl_jax import dqn, episode, policies
+from tasks.localization import pi0, presets, task
+
+SIZE = 32
+
+
+def test_depthwise_correlation_matches_direct_sum():
+    x = jax.random.normal(jax.random.PRNGKey(0), (8, 8, 3))
+    k = jax.random.normal(jax.random.PRNGKey(1), (5, 5, 3))
+    out = np.asarray(pi0.depthwise_correlation(x, k))
+    xp = np.pad(np.asarray(x), ((2, 2), (2, 2), (0, 0)))
+    ref = np.stack([[(xp[i:i + 5, j:j + 5] * np.asarray(k)).sum((0, 1)) / 5 for j in range(8)]
+                    for i in range(8)])
+    np.testing.assert_allclose(out, ref, atol=1e-4)
+
+
+def test_max_pool_switches_and_unpool():
+    x = jax.random.normal(jax.random.PRNGKey(0), (4, 4, 2))
+    y, sw = pi0.max_pool_with_switches(x)
+    chex.assert_shape(y, (2, 2, 2))
+    assert int(sw.sum()) == 8  # one switch per pooled value (no ties for random floats)
+    up = pi0.unpool(y, sw)
+    np.testing.assert_allclose(np.asarray(up).sum(), np.asarray(y).sum(), rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(up)[np.asarray(sw)], np.asarray(x)[np.asarray(sw)])
+
+
+def test_blurred_target_and_kl():
+    poses = jnp.asarray([[0, 0], [10, 20]])
+    t = pi0.blurred_target(poses, SIZE, 1.5)
+    chex.assert_shape(t, (2, SIZE * SIZE))
+    np.testing.assert_allclose(np.asarray(t.sum(-1)), 1.0, rtol=1e-5)
+    assert int(t[1].argmax()) == 10 * SIZE + 20 and int(t[0].argmax()) == 0
+    assert float(pi0.kl_loss(jnp.log(t), t)) == pytest.approx(0.0, abs=1e-5)
+    assert float(pi0.kl_loss(jnp.zeros_like(t), t)) > 1.0
+
+
+def test_pi0_and_fa_head_shapes_are_finite():
+    _, ncfg, _ = presets.configs("tiny")
+    params = pi0.init_pi0(jax.random.PRNGKey(0), ncfg, SIZE)
+    grid = (jax.random.uniform(jax.random.PRNGKey(1), (SIZE, SIZE)) > 0.8).astype(jnp.float32)
+    scan = (jax.random.uniform(jax.random.PRNGKey(2), (SIZE, SIZE)) > 0.9).astype(jnp.float32)
+    model = pi0.Pi0(ncfg)
+    logits = model.apply({"params": params}, grid, scan)
+    f = model.apply({"params": params}, grid, scan, method=pi0.Pi0.features)
+    chex.assert_shape(logits, (SIZE * SIZE,))
+    chex.assert_shape(f, (SIZE, SIZE, ncfg.c1))
+    chex.assert_tree_all_finite((logits, f))
+    samples = task.make_samples(np.asarray(f, np.float16)[None].repeat(3, 0),
+                                np.asarray(logits)[None].repeat(3, 0),
+                                np.array([[3, 4], [10, 10], [31, 0]]))
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    spec = task.episode_spec(5, SIZE)
+    for method in task.FA_METHODS:
+        qf = task.fa_qfunction(method, SIZE, ncfg.c1)
+        qp = task.init_from_pi0(qf, obs0, params["head"])(jax.random.PRNGKey(0))
+        q, carry = qf.apply(qp, obs0, jnp.ones(SIZE * SIZE), jnp.array(True), qf.init_carry())
+        chex.assert_shape(q, (SIZE * SIZE,))
+        chex.assert_tree_all_finite((q, carry))
+        # D starts as pi0's head: with an all-ones memory every head gives
+        # sigmoid(log_softmax(pi0 logits) + beta0), i.e. pi0's ranking
+        want = jax.nn.sigmoid(jax.nn.log_softmax(logits) + task.Q_OFFSET)
+        np.testing.assert_allclose(np.asarray(q), np.asarray(want), rtol=2e-2, atol=2e-3)
+        final, rec = episode.batch_rollout(spec, policies.greedy_policy(qf), qp, samples,
+                                           jax.random.PRNGKey(1))
+        chex.assert_shape(rec.action, (3, spec.max_trials))
+        mems, tried = episode.replay_memory(spec, jax.tree_util.tree_map(lambda x: x[0], samples),
+                                            rec.action[0], rec.live[0])
+        qs = dqn.unroll_q(qf, qp, obs0, mems[:5], tried[:5])
+        chex.assert_shape(qs, (5, SIZE * SIZE))
+        chex.assert_tree_all_finite(qs)
