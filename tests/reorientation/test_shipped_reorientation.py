@@ -1,0 +1,38 @@
+"""The shipped reorientation checkpoints load, match the code and reproduce their manifest."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from tasks.reorientation import cli, learning, task
+
+CKPT = cli.SHIPPED
+pytestmark = pytest.mark.skipif(not (CKPT / "manifest.json").is_file(),
+                                reason="data/reorientation/checkpoints not produced yet "
+                                       "(python train.py --task reorientation "
+                                       "--out data/reorientation/checkpoints)")
+
+
+def test_manifest_matches_code_defaults():
+    m = json.loads((CKPT / "manifest.json").read_text())
+    assert m["task"] == "reorientation"
+    cfg = {k: v for k, v in m["config"].items() if k != "progress_every"}
+    want = {k: v for k, v in dataclasses.asdict(task.DEFAULT_DQN).items() if k != "progress_every"}
+    assert cfg == want
+    assert m["pi0"]["config"] == dataclasses.asdict(task.Pi0Config())
+    assert m["num_seeds"] >= 3
+
+
+def test_checkpoints_load_and_pi0_reproduces_its_test_accuracy():
+    test, samples, fa, manifest, c_ref = cli._load_run(CKPT, str(learning.TABLES))
+    assert len(test["index"]) == 207
+    for name in ("fmp1", "fmp2"):
+        assert jax.tree_util.tree_leaves(fa[name])[0].shape[0] == manifest["num_seeds"]
+    top1 = learning.pi0_top1_pass(samples)
+    assert top1 == pytest.approx(manifest["pi0"]["test_top1_pass"], abs=1e-9)
+    assert np.isfinite(c_ref) and c_ref > 0
