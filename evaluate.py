@@ -1,34 +1,18 @@
 """Evaluate RE, LPRE, SP, FMP-1, FMP-2 (and task extras) in one vmapped pass on the test split.
 
-    python evaluate.py --task classification [--checkpoints DIR] [--out DIR] [--seed S]
+    python evaluate.py --task {classification,reorientation,localization} [--checkpoints DIR]
+                       [--out DIR] [--seed S] [task flags; see --task NAME --help]
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from fapl_jax.errors import UserError
-from tasks import TASKS, load_task_cli
+from tasks import run_command
 
 
 def main(argv: list[str] | None = None) -> int:
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--task")
-    known, _ = pre.parse_known_args(argv)
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of RE/LPRE and bootstrap")
-    try:
-        cli = load_task_cli(known.task) if known.task else None
-        if cli is not None:
-            cli.add_evaluate_args(parser)
-        args = parser.parse_args(argv)
-        cli.evaluate(args)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command("evaluate", __doc__, "PRNG seed of RE/LPRE and the bootstrap", argv)
 
 
 if __name__ == "__main__":

@@ -122,6 +122,32 @@ def verify_files(folder: str | os.PathLike, hashes: dict[str, str], fix: str) ->
                             f"half-written): {fix}")
 
 
+def read_run_manifest(folder: str | os.PathLike, task: str, required: tuple[str, ...]) -> dict:
+    """The ``manifest.json`` of a checkpoint folder written by ``train.py --task task``.
+
+    Checks that it parses, has the ``required`` keys, was made for ``task``, and that every
+    file it lists has its recorded sha256. Any problem is a one-line UserError.
+    """
+    folder = Path(folder)
+    fix = f"rebuild with `python train.py --task {task} --out {folder}`"
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise UserError(f"--checkpoints {folder}: no manifest.json; {fix}")
+    try:
+        manifest = json.loads(path.read_text())
+        missing = [k for k in ("task", "files", *required) if k not in manifest]
+        files = dict(manifest.get("files", {}))
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise UserError(f"--checkpoints {folder}: manifest.json is malformed ({exc!r}); {fix}")
+    if missing:
+        raise UserError(f"--checkpoints {folder}: manifest.json lacks {missing}; {fix}")
+    if manifest["task"] != task:
+        raise UserError(f"--checkpoints {folder} holds {manifest['task']!r} checkpoints, not "
+                        f"{task!r}: pass a folder written by `python train.py --task {task}`")
+    verify_files(folder, files, fix)
+    return manifest
+
+
 def _shape_mismatches(template: Any, loaded: Any) -> list[str]:
     flat_t = dict(jax.tree_util.tree_flatten_with_path(template)[0])
     flat_l = dict(jax.tree_util.tree_flatten_with_path(loaded)[0])

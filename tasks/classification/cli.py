@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -115,22 +114,13 @@ def train(args: argparse.Namespace) -> None:
 
 def _load_run(ckpt: Path, test_logits_path: str | None):
     """Test samples, FMP-2 params [S, ...] and the run manifest from a checkpoint folder."""
-    mpath = ckpt / "manifest.json"
-    if not mpath.is_file():
-        raise UserError(f"--checkpoints {ckpt}: no manifest.json; run "
-                        f"`python train.py --task {TASK} --out {ckpt}` first")
+    manifest = artifacts.read_run_manifest(ckpt, TASK, ("num_actions", "num_seeds", "source"))
     try:
-        manifest = json.loads(mpath.read_text())
         num_actions, num_seeds = int(manifest["num_actions"]), int(manifest["num_seeds"])
-        kind, files, made_for = manifest["source"]["kind"], dict(manifest["files"]), manifest["task"]
+        kind = manifest["source"]["kind"]
     except (ValueError, KeyError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
                         f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
-    if made_for != TASK:
-        raise UserError(f"--checkpoints {ckpt} holds {made_for!r} checkpoints, not {TASK!r}: "
-                        f"pass a folder written by `python train.py --task {TASK}`")
-    artifacts.verify_files(ckpt, files,
-                           f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
     if kind == "logits":
         if not test_logits_path:
             raise UserError(f"--checkpoints {ckpt} was trained from logits files: "

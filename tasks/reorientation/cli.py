@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -136,20 +135,12 @@ def oracle_policy() -> Policy:
 
 
 def _load_run(ckpt: Path, tables: str):
-    mpath = ckpt / "manifest.json"
-    fix = f"rebuild with `python train.py --task {TASK} --out {ckpt}`"
-    if not mpath.is_file():
-        raise UserError(f"--checkpoints {ckpt}: no manifest.json; {fix}")
+    manifest = artifacts.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
     try:
-        manifest = json.loads(mpath.read_text())
-        made_for, c_ref = manifest["task"], float(manifest["c_ref"])
-        num_seeds, files = int(manifest["num_seeds"]), dict(manifest["files"])
-    except (ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); {fix}")
-    if made_for != TASK:
-        raise UserError(f"--checkpoints {ckpt} holds {made_for!r} checkpoints, not {TASK!r}: "
-                        f"pass a folder written by `python train.py --task {TASK}`")
-    artifacts.verify_files(ckpt, files, fix)
+        c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
+                        f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
     test, tmanifest = learning.load_tables(tables, "test")
     geo = learning.load_geometry(tmanifest)
     params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo), TASK)
