@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fapl_jax.episode import batch_rollout  # noqa: E402
 from fapl_jax.errors import UserError  # noqa: E402
-from tasks.localization import cli, data, presets, pretrain, task  # noqa: E402
+from tasks.localization import cli, presets, pretrain, task  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -44,7 +44,8 @@ def main(argv=None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    splits = data.make_splits(int(manifest["config"]["data_seed"]), dcfg, which=data.SEQUENCES)
+    splits = cli.eval_splits(argparse.Namespace(dsom=None, checkpoints=args.checkpoints),
+                             manifest, dcfg)
     merged = {k: np.concatenate([s[k] for s in splits.values()]) for k in ("poses", "scans")}
     merged["maps"] = np.concatenate([s["maps"] for s in splits.values()])
     merged["map_index"] = np.concatenate([s["map_index"] + i for i, s in enumerate(splits.values())])

@@ -24,6 +24,7 @@ from tasks.localization import data, pi0, presets, pretrain, task
 TASK = "localization"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
 BASELINES = ("LPRE", "SP", "SP-k")
+TEST_DATA = "test_data.npz"  # S-1..S-3 as generated at training time (see README)
 ORDER = ("LPRE", "SP", "SP-k", "FMP-1", "FMP-1.5", "FMP-2")
 # Paper Table V (k = 5, 9, 15) and Table VI (FMP-1.5, k = 15): tsr/% for S-1, S-2, S-3, avg,
 # then tns for S-1, S-2, S-3, avg. SP-k is ours (not in the paper).
@@ -170,8 +171,9 @@ def train(args: argparse.Namespace) -> None:
         pi0={"file": "pi0.msgpack", "top1_within_k": pi0_manifest["top1_within_k"],
              "train_seconds": pi0_manifest.get("train_seconds")},
         heads=heads)
+    data.save_splits(out / TEST_DATA, {n: splits[n] for n in data.SEQUENCES})
     artifacts.atomic_write_json(run_path, run_manifest)
-    print(f"wrote {out}/manifest.json in {time.time() - started:.0f} s")
+    print(f"wrote {out}/{TEST_DATA} and {out}/manifest.json in {time.time() - started:.0f} s")
 
 
 def _split_head(name: str) -> tuple[int, str]:
@@ -208,12 +210,15 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     return qf, params
 
 
-def test_splits(args, manifest: dict, dcfg: data.DataConfig) -> dict[str, dict]:
-    """S-1..S-3 regenerated from the run's data seed and checked against its hashes, or a
-    DSOM folder (one sequence named after the folder)."""
+def eval_splits(args, manifest: dict, dcfg: data.DataConfig) -> dict[str, dict]:
+    """S-1..S-3: stored CKPT/test_data.npz if present, else regenerated from the run's data
+    seed; either way checked against the run's hashes. Or a DSOM folder (one sequence)."""
     if args.dsom:
         split = data.read_dsom(args.dsom, dcfg.size)
         return {Path(args.dsom).name or "dsom": split}
+    stored = Path(args.checkpoints) / TEST_DATA
+    if stored.is_file():
+        return data.load_splits(stored, manifest.get("data_hashes", {}))
     seed = int(manifest["config"]["data_seed"])
     splits = data.make_splits(seed, dcfg, which=data.SEQUENCES)
     for name, split in splits.items():
@@ -297,13 +302,14 @@ def evaluate(args: argparse.Namespace) -> None:
     if (args.case is None) != (args.plot is None):
         raise UserError("--case N and --plot DIR go together")
     params0, _ = pretrain.load_pi0(ckpt / "pi0.msgpack", ncfg, size)
-    splits = test_splits(args, manifest, dcfg)
+    splits = eval_splits(args, manifest, dcfg)
     samples = {name: _fa_samples(params0, ncfg, s) for name, s in splits.items()}
     obs0 = jax.tree_util.tree_map(lambda x: x[0], next(iter(samples.values()))["obs"])
     results = {"task": TASK, "num_actions": size * size, "max_trials": task.MAX_TRIALS,
                "map_size": size, "k": {}}
-    key = jax.random.PRNGKey(args.seed)
+    base = jax.random.PRNGKey(args.seed)
     for k in ks:
+        key = jax.random.fold_in(base, k)  # results for one k do not depend on the other ks
         spec = task.episode_spec(k, size)
         methods = _methods_for_k(ckpt, manifest, k, size, ncfg.c1, obs0, args.eval_seeds)
         names = [n for n in ORDER if n in methods]

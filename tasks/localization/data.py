@@ -161,6 +161,52 @@ def split_hash(split: dict) -> str:
     return h.hexdigest()
 
 
+SPLIT_KEYS = {"maps": np.bool_, "map_index": np.int32, "poses": np.int32, "scans": np.uint8}
+
+
+def save_splits(path: str | Path, splits: dict[str, dict]) -> None:
+    """Write splits to one compressed .npz (atomically); maps/scans bit-packed."""
+    import io
+
+    from fapl_jax.artifacts import atomic_write_bytes
+
+    arrays = {}
+    for name, s in splits.items():
+        arrays[f"{name}/maps"] = np.packbits(s["maps"], axis=-1)
+        arrays[f"{name}/scans"] = np.packbits(s["scans"].astype(bool), axis=-1)
+        arrays[f"{name}/map_index"] = s["map_index"].astype(np.int32)
+        arrays[f"{name}/poses"] = s["poses"].astype(np.int32)
+        arrays[f"{name}/shape"] = np.asarray(s["maps"].shape[1:], np.int32)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_splits(path: str | Path, hashes: dict[str, str], names=SEQUENCES) -> dict[str, dict]:
+    """Read splits written by ``save_splits``; each must match its sha256 in ``hashes``."""
+    path = Path(path)
+    fix = "delete it to regenerate the data from the run's seed, or retrain"
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            raw = {k: f[k] for k in f.files}
+    except Exception as exc:
+        raise UserError(f"{path}: not a readable .npz ({type(exc).__name__}); {fix}")
+    out = {}
+    for name in names:
+        try:
+            h, w = (int(x) for x in raw[f"{name}/shape"])
+            split = {"maps": np.unpackbits(raw[f"{name}/maps"], axis=-1, count=w).astype(bool),
+                     "scans": np.unpackbits(raw[f"{name}/scans"], axis=-1, count=w),
+                     "map_index": raw[f"{name}/map_index"], "poses": raw[f"{name}/poses"]}
+        except (KeyError, ValueError) as exc:
+            raise UserError(f"{path}: split {name} is missing or malformed ({exc}); {fix}")
+        if split_hash(split) != hashes.get(name):
+            raise UserError(f"{path}: split {name} does not match the run manifest's sha256; "
+                            f"{fix}")
+        out[name] = split
+    return out
+
+
 # ----------------------------------------------------------------------------- DSOM reader
 
 def _read_png(path: Path, size: int) -> np.ndarray:

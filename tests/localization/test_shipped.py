@@ -3,6 +3,7 @@ checkpoints load against their manifest, and evaluation reproduces the shipped r
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,21 +22,55 @@ def _manifest():
     return cli.load_run(SHIPPED)
 
 
+REGEN = """
+import json, sys
+from tasks.localization import data, presets
+m = json.load(open("data/localization/manifest.json"))
+dcfg, _, _ = presets.from_manifest(m["config"])
+splits = data.make_splits(int(m["config"]["data_seed"]), dcfg, which=sys.argv[1].split(","))
+print(json.dumps({n: data.split_hash(s) for n, s in splits.items()}))
+"""
+
+
+def _regenerated_hashes(names):
+    # A fresh process with XLA's default CPU flags, as the data was made: tests/conftest.py
+    # lowers the LLVM optimization level for compile speed, and that changes the rounding of
+    # a few ray-cast beams (measured: S-1's hash differs under it).
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    res = subprocess.run([sys.executable, "-c", REGEN, ",".join(names)], cwd=ROOT, env=env,
+                         check=True, capture_output=True, text=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_stored_test_sequences_match_the_manifest_hashes():
+    m = _manifest()
+    splits = data.load_splits(SHIPPED / cli.TEST_DATA, m["data_hashes"])
+    assert set(splits) == set(data.SEQUENCES)
+    assert all(len(s["poses"]) == 130 for s in splits.values())
+
+
 def test_test_sequences_regenerate_bit_identically_from_the_seed():
     m = _manifest()
-    dcfg, _, _ = presets.from_manifest(m["config"])
-    splits = data.make_splits(int(m["config"]["data_seed"]), dcfg, which=data.SEQUENCES)
-    for name, split in splits.items():
-        assert data.split_hash(split) == m["data_hashes"][name], name
+    got = _regenerated_hashes(data.SEQUENCES)
+    assert got == {n: m["data_hashes"][n] for n in data.SEQUENCES}
 
 
 @pytest.mark.slow
 def test_training_splits_regenerate_bit_identically_from_the_seed():
     m = _manifest()
-    dcfg, _, _ = presets.from_manifest(m["config"])
-    splits = data.make_splits(int(m["config"]["data_seed"]), dcfg, which=["pi0", "fa"])
-    for name, split in splits.items():
-        assert data.split_hash(split) == m["data_hashes"][name], name
+    got = _regenerated_hashes(["pi0", "fa"])
+    assert got == {n: m["data_hashes"][n] for n in ("pi0", "fa")}
+
+
+def test_corrupt_stored_test_data_is_a_one_line_error(tmp_path):
+    from fapl_jax.errors import UserError
+
+    bad = tmp_path / "test_data.npz"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(UserError, match="not a readable .npz"):
+        data.load_splits(bad, _manifest()["data_hashes"])
+    with pytest.raises(UserError, match="does not match"):
+        data.load_splits(SHIPPED / cli.TEST_DATA, {"S-1": "0" * 64})
 
 
 def test_shipped_checkpoints_load_and_match_their_hashes():
@@ -60,8 +95,9 @@ def test_shipped_checkpoints_load_and_match_their_hashes():
 @pytest.mark.slow
 def test_out_of_the_box_evaluation_reproduces_the_shipped_results(tmp_path):
     shipped = json.loads((SHIPPED / "results.json").read_text())
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as the results were made
     subprocess.run([sys.executable, "evaluate.py", "--task", "localization", "--k", "15",
-                    "--out", str(tmp_path)], cwd=ROOT, check=True, capture_output=True)
+                    "--out", str(tmp_path)], cwd=ROOT, check=True, capture_output=True, env=env)
     new = json.loads((tmp_path / "results.json").read_text())
     for seq, block in shipped["k"]["15"]["sequences"].items():
         for method, s in block["methods"].items():
