@@ -303,6 +303,10 @@ def evaluate(args: argparse.Namespace) -> None:
         raise UserError("--case N and --plot DIR go together")
     params0, _ = pretrain.load_pi0(ckpt / "pi0.msgpack", ncfg, size)
     splits = eval_splits(args, manifest, dcfg)
+    total = sum(len(s["poses"]) for s in splits.values())
+    if args.case is not None and not 0 <= args.case < total:
+        raise UserError(f"--case {args.case}: the test sequences hold {total} samples; "
+                        f"use 0..{total - 1}")
     samples = {name: _fa_samples(params0, ncfg, s) for name, s in splits.items()}
     obs0 = jax.tree_util.tree_map(lambda x: x[0], next(iter(samples.values()))["obs"])
     results = {"task": TASK, "num_actions": size * size, "max_trials": task.MAX_TRIALS,
