@@ -44,14 +44,15 @@ def vectorized_rollouts(spec, policy, params, samples, key):
     """Live trials per sample [N] for all N samples, in batches of BATCH under lax.map."""
     n = samples["obs"]["prior"].shape[0]
     pad = (-n) % BATCH
-    padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x[:pad]]), samples)
+    idx = jnp.arange(n + pad) % n  # wrap around to fill the last batch
+    padded = jax.tree_util.tree_map(lambda x: x[idx], samples)
     batched = jax.tree_util.tree_map(lambda x: x.reshape(-1, BATCH, *x.shape[1:]), padded)
     keys = jax.random.split(key, batched["obs"]["prior"].shape[0])
 
     def one_batch(args):
         s, k = args
         final, rec = batch_rollout(spec, policy, params, s, k)
-        return rec.live.sum(-1), rec.action
+        return rec.live.sum(-1), jnp.where(rec.live, rec.action, -1)
 
     live, actions = jax.lax.map(one_batch, (batched, keys))
     return live.reshape(-1)[:n], actions.reshape(-1, T)[:n]
