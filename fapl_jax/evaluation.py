@@ -58,12 +58,22 @@ def summarize_methods(rollouts: dict[str, dict], key: jax.Array) -> dict[str, di
             for name, r in sorted(rollouts.items())}
 
 
+def results_document(task: str, split: str, num_samples: int, spec: EpisodeSpec,
+                     summaries: dict[str, dict], order: list[str], manifest: dict,
+                     **extra) -> dict:
+    """The common results.json schema: task, split, sizes, methods in ``order``, manifest."""
+    return {"task": task, "split": split, "num_samples": int(num_samples),
+            "num_actions": int(spec.num_actions), "max_trials": spec.max_trials,
+            "methods": {k: summaries[k] for k in order}, **extra, "manifest": manifest}
+
+
 def format_table(summaries: dict[str, dict], order: list[str], paper: dict | None = None,
                  with_pc: bool = False) -> str:
     """A plain-text table like the paper's: tsr/% [95% CI], (100/pc), tns, and paper values."""
     head = f"{'Method':<8} {'tsr/%':>7} {'95% CI':>15}"
     head += f" {'100/pc':>7}" if with_pc else ""
-    head += f" {'tns':>5}" + ("   paper tsr/tns" if paper else "")
+    paper_cols = "tsr/100pc/tns" if with_pc else "tsr/tns"
+    head += f" {'tns':>5}" + (f"   paper {paper_cols}" if paper else "")
     lines = [head, "-" * len(head)]
     for name in order:
         s = summaries[name]

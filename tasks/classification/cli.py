@@ -175,14 +175,11 @@ def evaluate(args: argparse.Namespace) -> None:
     labels = np.asarray(samples["assess"]["passed"]).argmax(1)
     pi0_stats = {"top1": float((top[:, 0] == labels).mean()),
                  f"top{spec.max_trials}": float((top == labels[:, None]).any(1).mean())}
-    results = {
-        "task": TASK, "split": split, "num_samples": int(len(labels)),
-        "num_actions": int(num_actions), "max_trials": spec.max_trials,
-        "methods": {k: summaries[k] for k in ORDER}, "pi0": pi0_stats,
-        "manifest": artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
-                                            started, checkpoints=str(ckpt),
-                                            trained_with=train_manifest),
-    }
+    manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
+                                       started, checkpoints=str(ckpt),
+                                       trained_with=train_manifest)
+    results = evaluation.results_document(TASK, split, len(labels), spec, summaries, ORDER,
+                                          manifest, pi0=pi0_stats)
     print(f"Sequential classification, {split}: {len(labels)} samples, {num_actions} actions, "
           f"T={spec.max_trials}; pi0 top-1 {pi0_stats['top1']:.4f}, "
           f"top-{spec.max_trials} {pi0_stats[f'top{spec.max_trials}']:.4f}")

@@ -180,20 +180,17 @@ def evaluate(args: argparse.Namespace) -> None:
     corr = analysis.candidate_correlation(samples)
     claim = analysis.claim_vs_sp(summaries)
     n = int(len(test["index"]))
-    results = {
-        "task": TASK, "split": "test", "num_samples": n, "num_actions": task.NUM_CANDIDATES,
-        "max_trials": spec.max_trials, "methods": {k: summaries[k] for k in ORDER},
-        "pi0": {"top1_pass": learning.pi0_top1_pass(samples)}, "correlation": corr,
-        "claim_fmp_beat_sp": claim, "c_ref": c_ref,
-        "manifest": artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
-                                            started, checkpoints=str(ckpt),
-                                            trained_with=train_manifest),
-    }
+    manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
+                                       started, checkpoints=str(ckpt),
+                                       trained_with=train_manifest)
+    results = evaluation.results_document(
+        TASK, "test", n, spec, summaries, ORDER, manifest,
+        pi0={"top1_pass": learning.pi0_top1_pass(samples)}, correlation=corr,
+        claim_fmp_beat_sp=claim, c_ref=c_ref)
     print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
           f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
           f"{num_seeds} training seeds")
-    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_III, with_pc=True)
-          .replace("paper tsr/tns", "paper tsr/100pc/tns"))
+    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_III, with_pc=True))
     print(analysis.format_claim(claim))
     print(analysis.format_correlation(corr))
     out = Path(args.out)
