@@ -81,15 +81,24 @@ def reset(spec: EpisodeSpec, obs: dict, carry: Any) -> EpisodeState:
     )
 
 
+def update_memory(spec: EpisodeSpec, memory: Array, tried: Array, action: Array, live: Array,
+                  passed: Array) -> tuple[Array, Array]:
+    """The memory/tried update of one trial (shared by ``step`` and ``replay_memory``).
+
+    memory [A] float, tried [A] bool; action [] int; live, passed [] bool.
+    """
+    failed = live & ~passed
+    memory = record_failure(spec.memory, memory, spec.footprint(action) & failed)
+    return memory, tried | (live & (jnp.arange(spec.num_actions) == action))
+
+
 def step(spec: EpisodeSpec, assess_data: Any, state: EpisodeState, action: Array,
          carry: Any) -> tuple[EpisodeState, StepRecord]:
     """Assess ``action`` and update the state; a no-op (live=False) once the episode is done."""
     live = ~state.done
     passed, cost = spec.assess(assess_data, action)
     passed = passed & live
-    failed = live & ~passed
-    memory = record_failure(spec.memory, state.memory, spec.footprint(action) & failed)
-    tried = state.tried | (live & (jnp.arange(spec.num_actions) == action))
+    memory, tried = update_memory(spec, state.memory, state.tried, action, live, passed)
     t = state.t + live.astype(jnp.int32)
     new_state = EpisodeState(
         memory=memory,
@@ -148,9 +157,7 @@ def replay_memory(spec: EpisodeSpec, sample: dict, actions: Array,
         memory, tried = carry
         action, is_live = inp
         passed, _ = spec.assess(sample["assess"], action)
-        failed = is_live & ~passed
-        memory = record_failure(spec.memory, memory, spec.footprint(action) & failed)
-        tried = tried | (is_live & (jnp.arange(spec.num_actions) == action))
+        memory, tried = update_memory(spec, memory, tried, action, is_live, passed)
         return (memory, tried), (memory, tried)
 
     _, (mems, trieds) = jax.lax.scan(body, (m0, tried0), (actions, live))
