@@ -188,3 +188,21 @@ def load_checkpoint(path: str | os.PathLike, template: Any, task: str) -> tuple[
         raise UserError(f"checkpoint {path} does not match this configuration "
                         f"({'; '.join(problems[:3])}): {rebuild}")
     return serialization.from_state_dict(template, state), manifest
+
+
+def reusable_checkpoint(path: str | os.PathLike, template: Any, task: str,
+                        want: dict) -> tuple[Any, dict] | None:
+    """(params, manifest) of ``path`` if it loads and its manifest has every ``want`` entry,
+    else None (saying why when the file exists but cannot be used): "train or reuse"."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        params, manifest = load_checkpoint(path, template, task)
+    except UserError as exc:
+        print(f"not reusing {path.name}: {exc}")
+        return None
+    if {k: manifest.get(k) for k in want} != want:
+        return None
+    print(f"reusing {path}")
+    return params, manifest

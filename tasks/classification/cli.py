@@ -43,16 +43,10 @@ def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits)
     """Train pi0 on the digits pi0 split, or reuse OUT/pi0.msgpack made with the same config."""
     path = out / "pi0.msgpack"
     template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"]
-    want = {"seed": seed, "pi0": dataclasses.asdict(cfg)}
-    if path.is_file() and not retrain:
-        try:
-            params, manifest = artifacts.load_checkpoint(path, template, TASK)
-        except UserError as exc:
-            print(f"not reusing pi0: {exc}")
-        else:
-            if {"seed": manifest["seed"], "pi0": manifest["config"]} == want:
-                print(f"reusing pi0 from {path}")
-                return params
+    want = {"seed": seed, "config": dataclasses.asdict(cfg)}
+    found = None if retrain else artifacts.reusable_checkpoint(path, template, TASK, want)
+    if found is not None:
+        return found[0]
     started = time.time()
     print(f"training pi0 (DigitsCNN, {cfg.epochs} epochs) on {len(splits['pi0'][1])} images")
     params, losses = pi0.train_pi0(jax.random.PRNGKey(seed), *splits["pi0"], cfg)

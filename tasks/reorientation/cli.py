@@ -53,15 +53,10 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
     cfg = task.Pi0Config(epochs=args.pi0_epochs)
     want = {"seed": args.seed, "config": dataclasses.asdict(cfg),
             "num_train": int(len(table["index"])), "c_ref": c_ref}
-    if path.is_file() and not args.retrain_pi0:
-        try:
-            params, man = artifacts.load_checkpoint(path, learning.pi0_template(geo), TASK)
-        except UserError as exc:
-            print(f"not reusing pi0: {exc}")
-        else:
-            if {k: man.get(k) for k in want} == want:
-                print(f"reusing pi0 from {path}")
-                return params, man
+    found = None if args.retrain_pi0 else artifacts.reusable_checkpoint(
+        path, learning.pi0_template(geo), TASK, want)
+    if found is not None:
+        return found
     started = time.time()
     print(f"behaviour cloning pi0 on {want['num_train']} samples x 25 candidates, "
           f"{cfg.epochs} epochs")
