@@ -23,10 +23,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from tasks.reorientation import feasibility as fz  # noqa: E402
-from tasks.reorientation.objects import builtin_objects  # noqa: E402
-from tasks.reorientation.planning import PlannerConfig  # noqa: E402
-from tasks.reorientation.tables import load_table  # noqa: E402
+from tasks.reorientation.selfassess import feasibility as fz  # noqa: E402
+from tasks.reorientation.selfassess.objects import builtin_objects  # noqa: E402
+from tasks.reorientation.selfassess.planning import PlannerConfig  # noqa: E402
+from tasks.reorientation.selfassess.tables import load_table  # noqa: E402
 
 
 def throughput(a, objects) -> dict:

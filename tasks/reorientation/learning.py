@@ -19,7 +19,7 @@ TABLES = REPO / "data" / "reorientation" / "tables"
 
 def load_tables(folder: str | Path, split: str) -> tuple[dict, dict]:
     """A validated table split and the tables' manifest (one-line UserError otherwise)."""
-    from tasks.reorientation.tables import TableError, load_split
+    from tasks.reorientation.selfassess.tables import TableError, load_split
 
     try:
         return load_split(split, str(folder))
@@ -37,7 +37,7 @@ class Geometry:
 
 def load_geometry(manifest: dict) -> Geometry:
     """Clouds of the objects the tables were generated with (built-in set, hash-checked)."""
-    from tasks.reorientation.objects import get_objects, object_set_hash
+    from tasks.reorientation.selfassess.objects import get_objects, object_set_hash
 
     source = manifest.get("objects_source", "")
     objects = get_objects(None if str(source).startswith("built-in") else source)

@@ -12,8 +12,8 @@ import os
 
 import numpy as np
 
-from tasks.reorientation import tables
-from tasks.reorientation.objects import OBJECT_NAMES, get_objects, object_set_hash
+from tasks.reorientation.selfassess import tables
+from tasks.reorientation.selfassess.objects import OBJECT_NAMES, get_objects, object_set_hash
 
 
 def _pose(rng, n):

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from tasks.reorientation import feasibility as fz
-from tasks.reorientation.generate import main as generate_main
-from tasks.reorientation.tables import FIELDS, load_split, load_table
+from tasks.reorientation.selfassess import feasibility as fz
+from tasks.reorientation.selfassess.generate import main as generate_main
+from tasks.reorientation.selfassess.tables import FIELDS, load_split, load_table
 
 N, SHARD = 2, 1
 FLAGS = ["--split", "test", "--num-samples", str(N), "--shard-size", str(SHARD), "--seed", "7"]
@@ -18,7 +18,7 @@ FLAGS = ["--split", "test", "--num-samples", str(N), "--shard-size", str(SHARD),
 
 def _run(args):
     """Run the generator CLI in a subprocess (it ends with os._exit); returns the completed process."""
-    return subprocess.run([sys.executable, "-m", "tasks.reorientation.generate", *args],
+    return subprocess.run([sys.executable, "-m", "tasks.reorientation.selfassess.generate", *args],
                           capture_output=True, text=True, timeout=600, cwd=os.getcwd())
 
 
@@ -65,7 +65,7 @@ def test_table_semantics(runs):
     assert np.all(np.isfinite(t["cost"]) == t["passed"]) and np.all(t["cost"][t["passed"]] > 0)
     assert np.all((t["grasp1"] >= 0) == t["passed"]) and np.all((t["grasp2"] >= 0) == t["passed"])
     # candidate j sits at spot j // 5 with the (pose, yaw) combination j % 5
-    from tasks.reorientation.workcell import SPOTS
+    from tasks.reorientation.selfassess.workcell import SPOTS
     xy = t["candidate_pose"][:, :, :2, 3].reshape(N, 5, 5, 2)          # object origin = centre of mass
     assert np.allclose(xy, SPOTS[None, :, None].astype(np.float32), atol=1e-6)
     assert np.allclose(t["candidate_pose_idx"].reshape(N, 5, 5), t["candidate_pose_idx"][:, None, :5])
@@ -76,7 +76,7 @@ def test_sample_is_a_pure_job(runs):
     root, _ = runs
     t = load_table(str(root / "final1" / "test.npz"))
     fz.GRASP_CACHE_DIR = str(root / "cache")
-    from tasks.reorientation.objects import builtin_objects
+    from tasks.reorientation.selfassess.objects import builtin_objects
     s = fz.run_sample(7, 1, builtin_objects(), split=1)
     assert s.object_id == t["object_id"][1]
     assert np.array_equal(s.passed, t["passed"][1]) and np.array_equal(s.reason, t["reason"][1])
@@ -86,13 +86,13 @@ def test_sample_is_a_pure_job(runs):
 def test_inspect_prints_and_draws(runs, tmp_path):
     root, _ = runs
     png = str(tmp_path / "s.png")
-    r = subprocess.run([sys.executable, "-m", "tasks.reorientation.inspect", "--tables", str(root / "final1"),
+    r = subprocess.run([sys.executable, "-m", "tasks.reorientation.selfassess.inspect", "--tables", str(root / "final1"),
                         "--split", "test", "--sample", "0", "--png", png, "--seed", "0"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "passed" in r.stdout and os.path.getsize(png) > 10000
     assert len([ln for ln in r.stdout.splitlines() if ln[:2].strip().isdigit()]) == 25
-    bad = subprocess.run([sys.executable, "-m", "tasks.reorientation.inspect", "--tables", str(root / "final1"),
+    bad = subprocess.run([sys.executable, "-m", "tasks.reorientation.selfassess.inspect", "--tables", str(root / "final1"),
                           "--split", "test", "--sample", "99"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "out of range" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 

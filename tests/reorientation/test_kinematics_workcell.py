@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from tasks.reorientation import workcell as wc
-from tasks.reorientation.kinematics import fk, ik, pose_error, wrap
-from tasks.reorientation.objects import builtin_objects
+from tasks.reorientation.selfassess import workcell as wc
+from tasks.reorientation.selfassess.kinematics import fk, ik, pose_error, wrap
+from tasks.reorientation.selfassess.objects import builtin_objects
 
 
 def test_ik_round_trip_all_solutions():

@@ -50,7 +50,7 @@ def networks_points(geometry):
 
 
 def test_object_points_deterministic(geometry):
-    from tasks.reorientation.objects import get_objects
+    from tasks.reorientation.selfassess.objects import get_objects
 
     again = object_points([o.mesh for o in get_objects()])
     np.testing.assert_array_equal(again, geometry.points)

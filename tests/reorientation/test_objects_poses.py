@@ -5,8 +5,8 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from tasks.reorientation.objects import OBJECT_NAMES, builtin_objects, load_object_dir, object_set_hash
-from tasks.reorientation.stable_poses import stable_poses
+from tasks.reorientation.selfassess.objects import OBJECT_NAMES, builtin_objects, load_object_dir, object_set_hash
+from tasks.reorientation.selfassess.stable_poses import stable_poses
 
 
 def test_21_deterministic_closed_objects():

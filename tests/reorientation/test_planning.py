@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from tasks.reorientation import workcell as wc
-from tasks.reorientation.planning import PlannerConfig, PlanStats, edge_valid, interpolate, path_length, plan
+from tasks.reorientation.selfassess import workcell as wc
+from tasks.reorientation.selfassess.planning import PlannerConfig, PlanStats, edge_valid, interpolate, path_length, plan
 
 
 def _robot_free(q):

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tasks.reorientation.stats import neighbour_agreement
+from tasks.reorientation.selfassess.stats import neighbour_agreement
 
 
 def test_neighbour_agreement_known_patterns():

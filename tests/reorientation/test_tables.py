@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tasks.reorientation import tables
+from tasks.reorientation.selfassess import tables
 
 
 def _table(n=3):

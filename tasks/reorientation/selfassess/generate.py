@@ -1,0 +1,263 @@
+"""Generate the reorientation self-assessment tables: sharded, resumable, deterministic, parallel.
+
+    python -m tasks.reorientation.generate --split train --num-samples 3048 --workers 2 --seed 0
+
+Shards of `--shard-size` consecutive samples are written atomically to ``--out`` (default
+``runs/reorientation/<split>-seed<S>``); a restart skips the shards already there, so killing
+and restarting continues the run. Sample ``i`` depends only on (seed, split, i), so the tables
+do not depend on the worker count or on restarts. When every shard exists they are merged into
+``<final-dir>/<split>.npz`` and ``<final-dir>/manifest.json`` is updated; ``--merge-partial``
+merges whatever shards exist (the manifest then says how many samples were generated out of how
+many requested, and how to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import platform
+import shlex
+import sys
+import time
+
+import numpy as np
+
+from . import feasibility as fz
+from . import workcell as wc
+from .grasps import NUM_GRASPS, grasp_settings_hash
+from .objects import get_objects, object_set_hash
+from .planning import RESOLUTION, PlannerConfig
+from .stats import table_stats
+from .tables import TableError, concat, load_table, samples_to_table, save_json, save_table
+
+GENERATOR_VERSION = "1.0"
+DEFAULT_SIZES = {"train": 3048, "test": 207}
+SPLIT_ID = {"train": 0, "test": 1}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.generate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--split", choices=sorted(SPLIT_ID), required=True)
+    p.add_argument("--num-samples", type=int, default=None, help="default: 3048 train, 207 test (paper sizes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", default=None, help="shard folder (default runs/reorientation/<split>-seed<S>)")
+    p.add_argument("--final-dir", default="data/reorientation/tables", help="where the merged split goes")
+    p.add_argument("--shard-size", type=int, default=8)
+    p.add_argument("--planner", choices=["rrtconnect", "rrt"], default="rrtconnect")
+    p.add_argument("--planner-seed", type=int, default=0)
+    p.add_argument("--max-edge-checks", type=int, default=PlannerConfig.max_edge_checks)
+    p.add_argument("--objects", default=None, help="folder of .obj/.stl meshes instead of the 21 built-in models")
+    p.add_argument("--cache", default=None, help="grasp-set cache folder (default <out>/cache); content-addressed")
+    p.add_argument("--no-merge", action="store_true", help="only write shards")
+    p.add_argument("--merge-partial", action="store_true", help="merge the shards that exist, even if some are missing")
+    p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (for tests)")
+    a = p.parse_args(argv)
+    if a.num_samples is None:
+        a.num_samples = DEFAULT_SIZES[a.split]
+    for name in ("num_samples", "workers", "shard_size", "max_edge_checks"):
+        if getattr(a, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1 (got {getattr(a, name)})")
+    if a.out is None:
+        a.out = os.path.join("runs", "reorientation", f"{a.split}-seed{a.seed}")
+    return a
+
+
+def run_config(a: argparse.Namespace, objects) -> dict:
+    """Everything that decides the content of the shards (checked on resume)."""
+    return {
+        "generator_version": GENERATOR_VERSION, "split": a.split, "seed": a.seed, "num_samples": a.num_samples,
+        "shard_size": a.shard_size, "planner": a.planner, "planner_seed": a.planner_seed,
+        "max_edge_checks": a.max_edge_checks, "object_set_hash": object_set_hash(objects),
+        "grasp_settings_hash": grasp_settings_hash(),
+    }
+
+
+# ------------------------------------------------------------------ workers
+_W: dict = {}
+
+
+def _init_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed) -> None:
+    fz.GRASP_CACHE_DIR = cache_dir
+    _W.update(objects=get_objects(objects_dir), cfg=PlannerConfig(**cfg_kwargs), seed=seed, split=split,
+              planner_seed=planner_seed)
+
+
+def shard_path(out: str, k: int) -> str:
+    return os.path.join(out, f"shard-{k:05d}.npz")
+
+
+def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:
+    k, start, stop, out = job
+    samples = [fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"])
+               for i in range(start, stop)]
+    save_table(shard_path(out, k), samples_to_table(samples))
+    return k, stop - start, float(sum(s.seconds for s in samples))
+
+
+def existing_shards(out: str, num_shards: int) -> set[int]:
+    """Shard ids with a file present (validity is checked at merge time)."""
+    return {k for k in range(num_shards) if os.path.isfile(shard_path(out, k))}
+
+
+def _load_or_start_run(a, objects) -> dict:
+    os.makedirs(a.out, exist_ok=True)
+    path = os.path.join(a.out, "run.json")
+    cfg = run_config(a, objects)
+    if os.path.isfile(path):
+        try:
+            with open(path) as f:
+                run = json.load(f)
+        except json.JSONDecodeError:
+            raise SystemExit(f"error: {path} is not valid JSON; delete it (shards are kept) and rerun") from None
+        for key, val in cfg.items():
+            if run.get("config", {}).get(key) != val:
+                raise SystemExit(f"error: --out {a.out} was started with {key}={run.get('config', {}).get(key)!r}, "
+                                 f"now {val!r}; use the same flags or a new --out")
+        return run
+    run = {"config": cfg, "wall_seconds": 0.0, "sessions": []}
+    save_json(path, run)
+    return run
+
+
+def generate(a: argparse.Namespace) -> dict:
+    """Run (or resume) the shard jobs; returns the run record."""
+    objects = get_objects(a.objects)
+    run = _load_or_start_run(a, objects)
+    num_shards = -(-a.num_samples // a.shard_size)
+    done = existing_shards(a.out, num_shards)
+    todo = [k for k in range(num_shards) if k not in done]
+    if a.max_shards is not None:
+        todo = todo[: a.max_shards]
+    jobs = [(k, k * a.shard_size, min((k + 1) * a.shard_size, a.num_samples), a.out) for k in todo]
+    cache = a.cache or os.path.join(a.out, "cache")
+    cfg_kwargs = {"name": a.planner, "max_edge_checks": a.max_edge_checks}
+    init = (a.objects, cache, cfg_kwargs, a.seed, SPLIT_ID[a.split], a.planner_seed)
+    t0 = time.time()
+    from tqdm import tqdm
+    bar = tqdm(total=a.num_samples, initial=sum(min((k + 1) * a.shard_size, a.num_samples) - k * a.shard_size
+                                                for k in done), desc=f"{a.split} samples", unit="sample")
+    session = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "workers": a.workers,
+               "shards": 0, "cpu_seconds": 0.0}
+    run["sessions"].append(session)
+
+    def record(res):
+        bar.update(res[1])
+        session["shards"] += 1
+        session["cpu_seconds"] += res[2]
+        session["wall_seconds"] = time.time() - t0
+        run["wall_seconds_total"] = run["wall_seconds"] + session["wall_seconds"]
+        save_json(os.path.join(a.out, "run.json"), run)
+
+    if jobs:
+        if a.workers == 1:
+            _init_worker(*init)
+            for j in jobs:
+                record(_run_shard(j))
+        else:
+            with mp.get_context("spawn").Pool(a.workers, initializer=_init_worker, initargs=init) as pool:
+                for res in pool.imap_unordered(_run_shard, jobs):
+                    record(res)
+    bar.close()
+    run["wall_seconds"] = run["wall_seconds"] + (time.time() - t0)
+    run.pop("wall_seconds_total", None)
+    save_json(os.path.join(a.out, "run.json"), run)
+    return run
+
+
+def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
+    """Merge the shards into ``<final-dir>/<split>.npz`` and update the manifest; returns its path."""
+    objects = get_objects(a.objects)
+    num_shards = -(-a.num_samples // a.shard_size)
+    have = sorted(existing_shards(a.out, num_shards))
+    if len(have) < num_shards and not partial:
+        print(f"{len(have)}/{num_shards} shards in {a.out}; not merging (rerun to resume, or pass --merge-partial)")
+        return None
+    if not have:
+        raise SystemExit(f"error: no shards in {a.out}; run the generator first")
+    tables = []
+    for k in have:
+        try:
+            tables.append(load_table(shard_path(a.out, k)))
+        except TableError as e:
+            raise SystemExit(f"error: {e}") from None
+    t = concat(tables)
+    path = os.path.join(a.final_dir, f"{a.split}.npz")
+    save_table(path, t)
+    with open(path, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    mpath = os.path.join(a.final_dir, "manifest.json")
+    manifest = {}
+    if os.path.isfile(mpath):
+        try:
+            with open(mpath) as f:
+                manifest = json.load(f)
+        except json.JSONDecodeError:
+            manifest = {}
+    complete = len(t["index"]) == a.num_samples
+    cmd = "python -m tasks.reorientation.generate " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    entry = {
+        "file": f"{a.split}.npz", "sha256": digest, "num_samples": int(len(t["index"])),
+        "num_samples_requested": a.num_samples, "complete": bool(complete),
+        "seed": a.seed, "split_id": SPLIT_ID[a.split], "planner": a.planner, "planner_seed": a.planner_seed,
+        "max_edge_checks": a.max_edge_checks, "shard_size": a.shard_size,
+        "command": cmd, "shard_dir": a.out,
+        "wall_seconds": round(run["wall_seconds"], 1),
+        "sessions": run["sessions"],
+        "stats": table_stats(t),
+    }
+    if not complete:
+        entry["resume"] = (f"python -m tasks.reorientation.generate --split {a.split} --num-samples {a.num_samples} "
+                           f"--seed {a.seed} --workers 2 --out {a.out}  (needs the shard folder; without it, "
+                           f"regenerating from scratch gives the same samples)")
+    manifest.update({
+        "schema_version": 1, "generator_version": GENERATOR_VERSION,
+        "object_names": [o.name for o in objects], "object_set_hash": object_set_hash(objects),
+        "objects_source": "built-in (tasks/reorientation/selfassess/objects.py)" if a.objects is None else a.objects,
+        "reason_codes": {str(k): v for k, v in fz.REASONS.items()},
+        "candidate_layout": "j = spot * 5 + combo; spots along an arc (workcell.SPOTS), combos sorted by (stable pose, yaw)",
+        "parameters": {
+            "num_candidates": fz.NUM_CANDIDATES, "grasps_per_object": NUM_GRASPS, "lift_m": fz.LIFT,
+            "edge_resolution_rad": RESOLUTION, "max_g1": fz.MAX_G1, "max_g2": fz.MAX_G2,
+            "spots": wc.SPOTS.tolist(), "obstacles": {k: v.tolist() for k, v in wc.OBSTACLES.items()},
+            "cost": "total joint-space length (rad) of all motions; inf if the candidate fails",
+        },
+        "versions": _versions(),
+    })
+    manifest.setdefault("splits", {})[a.split] = entry
+    save_json(mpath, manifest)
+    return path
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+    out = {"python": platform.python_version()}
+    for pkg in ("numpy", "trimesh", "manifold3d", "python-fcl", "ompl", "scipy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    try:
+        run = generate(a)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not a.no_merge:
+        path = merge(a, run, a.merge_partial)
+        if path:
+            print(f"wrote {path} and {os.path.join(a.final_dir, 'manifest.json')}")
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)          # skip nanobind's leak report for OMPL types at interpreter exit
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Inspect one sample of a reorientation table: per-candidate outcomes, and a picture of the scene.
+
+    python -m tasks.reorientation.inspect --split test --sample 3 --png /tmp/s3.png [--candidate J]
+
+Prints each candidate's outcome, failure reason and cost. The PNG shows the table, the obstacles,
+the object at the initial (blue), target (green) and candidate placements (orange = passed,
+grey = failed), and the arm + open gripper at the grasp configurations of one passing candidate
+(the cheapest, or ``--candidate``): grasp g1 at the initial placement and at the candidate,
+grasp g2 at the candidate and at the target. The grasp configurations are recomputed from the
+table's object, poses and grasp indices with the same code that made the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from . import feasibility as fz
+from . import workcell as wc
+from .kinematics import fk_frames
+from .objects import get_objects
+from .tables import TableError, load_split, load_table
+
+SHORT = fz.REASON_NAMES
+
+
+def describe(t: dict, i: int, names: list[str]) -> str:
+    """Text table of sample row ``i``."""
+    lines = [f"sample index {int(t['index'][i])}: object {names[int(t['object_id'][i])]!r}, "
+             f"initial pose {int(t['initial_pose_idx'][i])} at {np.round(t['initial_pose'][i][:3, 3], 3).tolist()}, "
+             f"target pose {int(t['target_pose_idx'][i])} at {np.round(t['target_pose'][i][:3, 3], 3).tolist()}, "
+             f"direct: {'passed' if t['direct_passed'][i] else 'failed (' + SHORT[int(t['direct_reason'][i])] + ')'}",
+             " j spot pose  yaw(deg) outcome          cost(rad)  g1   g2"]
+    for j in range(t["passed"].shape[1]):
+        c = t["cost"][i, j]
+        lines.append(f"{j:2d} {j // 5:4d} {int(t['candidate_pose_idx'][i, j]):4d} {np.degrees(t['candidate_yaw'][i, j]):8.1f} "
+                     f"{SHORT[int(t['reason'][i, j])]:16s} {c:9.2f} {int(t['grasp1'][i, j]):4d} {int(t['grasp2'][i, j]):4d}")
+    lines.append(f"{int(t['passed'][i].sum())}/25 passed")
+    return "\n".join(lines)
+
+
+def _grasp_configs(od: fz.ObjectData, W: np.ndarray, pose: int, g: int) -> np.ndarray | None:
+    """The (pre-grasp, grasp, lift) configuration ``[3, 6]`` the generator used for grasp ``g`` at ``W``."""
+    kc = fz.key_configs(od, W, pose)
+    return kc.q[g] if fz.resolve(od, kc, W, g) else None
+
+
+def _box_faces(lo, hi):
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    v = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]])
+    f = [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [0, 3, 7, 4]]
+    return [v[k] for k in f]
+
+
+def _draw_mesh(ax, mesh, W, color, alpha):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    v = mesh.vertices @ W[:3, :3].T + W[:3, 3]
+    ax.add_collection3d(Poly3DCollection(v[mesh.faces], facecolor=color, edgecolor="none", alpha=alpha))
+
+
+def _draw_arm(ax, q, color):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    F = fk_frames(q[None])[0]
+    o = F[:, :3, 3]
+    ax.plot(o[:, 0], o[:, 1], o[:, 2], "-o", color=color, lw=3, ms=3)
+    for c, h in wc.GRIPPER_BOXES:
+        corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * h + c
+        pts = corners @ F[6, :3, :3].T + F[6, :3, 3]
+        lo, hi = np.zeros(3), np.zeros(3)
+        faces = [pts[[0, 1, 3, 2]], pts[[4, 5, 7, 6]], pts[[0, 1, 5, 4]], pts[[2, 3, 7, 6]], pts[[0, 2, 6, 4]], pts[[1, 3, 7, 5]]]
+        del lo, hi
+        ax.add_collection3d(Poly3DCollection(faces, facecolor=color, edgecolor="k", linewidths=0.3, alpha=0.5))
+
+
+def _scene(ax, t, i, od, passed):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    ax.add_collection3d(Poly3DCollection([[(-1.0, -0.8, 0), (0.2, -0.8, 0), (0.2, 0.8, 0), (-1.0, 0.8, 0)]],
+                                         facecolor="burlywood", alpha=0.25))
+    for lo, hi in wc.ENV_BOXES[1:]:
+        ax.add_collection3d(Poly3DCollection(_box_faces(lo, hi), facecolor="slategray", edgecolor="k",
+                                             linewidths=0.3, alpha=0.25))
+    for j in range(25):
+        _draw_mesh(ax, od.model.mesh, t["candidate_pose"][i, j].astype(float),
+                   "orange" if passed[j] else "lightgray", 0.8 if passed[j] else 0.35)
+    _draw_mesh(ax, od.model.mesh, t["initial_pose"][i].astype(float), "royalblue", 0.9)
+    _draw_mesh(ax, od.model.mesh, t["target_pose"][i].astype(float), "seagreen", 0.9)
+
+
+def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
+    """Render sample row ``i`` to ``png``: the whole scene (two views) and, for one passing
+    candidate, a close-up of each of the four grasps; returns a one-line caption."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    od = fz.object_data(objects[int(t["object_id"][i])])
+    passed = t["passed"][i]
+    if cand is None and passed.any():
+        cand = int(np.argmin(np.where(passed, t["cost"][i], np.inf)))
+    fig = plt.figure(figsize=(16, 9))
+    grasps = []
+    caption = ""
+    if cand is not None and passed[cand]:
+        g1, g2 = int(t["grasp1"][i, cand]), int(t["grasp2"][i, cand])
+        Wi, Wc, Wt = (t["initial_pose"][i].astype(float), t["candidate_pose"][i, cand].astype(float),
+                      t["target_pose"][i].astype(float))
+        pi, pc, pt = int(t["initial_pose_idx"][i]), int(t["candidate_pose_idx"][i, cand]), int(t["target_pose_idx"][i])
+        for W, p, g, col, name in ((Wi, pi, g1, "navy", "g1 at initial"), (Wc, pc, g1, "darkorange", "g1 at candidate"),
+                                   (Wc, pc, g2, "firebrick", "g2 at candidate"), (Wt, pt, g2, "darkgreen", "g2 at target")):
+            q = _grasp_configs(od, W, p, g)
+            if q is not None:
+                grasps.append((W, q, col, name))
+        caption = f"candidate {cand} (cost {t['cost'][i, cand]:.1f} rad): g1={g1}, g2={g2}"
+    for view, (elev, azim) in enumerate(((30, 25), (80, 0))):
+        ax = fig.add_subplot(2, 2, view + 1, projection="3d")
+        _scene(ax, t, i, od, passed)
+        for _, q, col, _ in grasps:
+            _draw_arm(ax, q[1], col)
+        ax.set_xlim(-0.95, 0.25), ax.set_ylim(-0.7, 0.7), ax.set_zlim(0, 0.9)
+        ax.set_box_aspect((1.2, 1.4, 0.9))
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("x"), ax.set_ylabel("y"), ax.set_zlabel("z")
+    for k, (W, q, col, name) in enumerate(grasps):
+        ax = fig.add_subplot(2, 4, 5 + k, projection="3d")
+        _draw_mesh(ax, od.model.mesh, W, "royalblue" if "initial" in name else
+                   ("seagreen" if "target" in name else "orange"), 0.9)
+        _draw_arm(ax, q[1], col)
+        c = W[:3, 3]
+        ax.set_xlim(c[0] - 0.15, c[0] + 0.15), ax.set_ylim(c[1] - 0.15, c[1] + 0.15), ax.set_zlim(0, 0.3)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=20, azim=30 + 90 * k)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(f"sample {int(t['index'][i])} ({od.model.name}): blue initial, green target, "
+                 f"orange passed candidates, grey failed\n{caption}", fontsize=10)
+    fig.tight_layout()
+    from .tables import atomic_write_bytes
+    atomic_write_bytes(png, lambda f: fig.savefig(f, format="png", dpi=80))
+    plt.close(fig)
+    return caption
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.inspect", description=__doc__.split("\n\n")[0])
+    p.add_argument("--split", choices=["train", "test"], default="test")
+    p.add_argument("--tables", default="data/reorientation/tables", help="folder with <split>.npz + manifest.json")
+    p.add_argument("--file", default=None, help="a table or shard .npz to read instead of --tables/--split")
+    p.add_argument("--sample", type=int, default=None, help="row of the table (default: random, from --seed)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--candidate", type=int, default=None)
+    p.add_argument("--png", default=None)
+    p.add_argument("--objects", default=None)
+    a = p.parse_args(argv)
+    try:
+        t = load_table(a.file) if a.file else load_split(a.split, a.tables)[0]
+        objects = get_objects(a.objects)
+    except (TableError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    n = len(t["index"])
+    i = int(np.random.default_rng(a.seed).integers(n)) if a.sample is None else a.sample
+    if not 0 <= i < n:
+        print(f"error: --sample {i} out of range; the table has rows 0..{n - 1}", file=sys.stderr)
+        return 2
+    if a.candidate is not None and not 0 <= a.candidate < 25:
+        print(f"error: --candidate {a.candidate} out of range 0..24", file=sys.stderr)
+        return 2
+    print(describe(t, i, [o.name for o in objects]))
+    if a.png:
+        print(draw(t, i, objects, a.png, a.candidate) or "no passing candidate: no arm drawn")
+        print(f"wrote {a.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    os._exit(code)

@@ -1,0 +1,96 @@
+"""Dataset statistics of a reorientation table (pure functions of the table arrays)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .feasibility import COMBOS_PER_SPOT, REASON_NAMES, REASONS
+
+
+def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, float]:
+    """How often neighbouring candidates have the same outcome.
+
+    ``passed [N, 25]``, ``pose_idx [N, 25]``. Pairs (j, j+1) inside one spot are split by whether
+    the two share the stable pose (they then differ in yaw) or not; (j, j+5) is the same
+    (pose, yaw) at the next spot. ``chance`` is the agreement of two independent candidates with
+    the overall pass rate.
+    """
+    j = np.arange(passed.shape[1] - 1)
+    inside = (j % COMBOS_PER_SPOT) != COMBOS_PER_SPOT - 1
+    a, b = passed[:, j[inside]], passed[:, j[inside] + 1]
+    same_pose = pose_idx[:, j[inside]] == pose_idx[:, j[inside] + 1]
+    agree = a == b
+    k = np.arange(passed.shape[1] - COMBOS_PER_SPOT)
+    across = passed[:, k] == passed[:, k + COMBOS_PER_SPOT]
+    p = float(passed.mean())
+
+    def frac(x):
+        return float(x.mean()) if x.size else float("nan")
+
+    return {
+        "adjacent_same_pose": frac(agree[same_pose]),
+        "adjacent_same_pose_pairs": int(same_pose.sum()),
+        "adjacent_other_pose": frac(agree[~same_pose]),
+        "adjacent_other_pose_pairs": int((~same_pose).sum()),
+        "adjacent_spot_same_combo": frac(across),
+        "chance": p * p + (1 - p) * (1 - p),
+    }
+
+
+def table_stats(t: dict[str, np.ndarray]) -> dict:
+    """Pass fraction, samples with a passing candidate, reasons, neighbour agreement, cost, CPU time."""
+    passed, reason = t["passed"], t["reason"]
+    fails = reason[~passed]
+    counts = np.bincount(fails.astype(int), minlength=len(REASONS))
+    cost = t["cost"][passed]
+    cpu = t["cpu_seconds"]
+    return {
+        "num_samples": int(len(passed)),
+        "candidate_pass_fraction": float(passed.mean()),
+        "samples_with_a_passing_candidate": float(passed.any(1).mean()),
+        "passing_candidates_per_sample_mean": float(passed.sum(1).mean()),
+        "failure_reasons_fraction_of_failures": {REASON_NAMES[k]: float(c / max(len(fails), 1))
+                                                 for k, c in enumerate(counts) if k},
+        "failure_reason_counts": {REASON_NAMES[k]: int(c) for k, c in enumerate(counts) if k},
+        "direct_reason_counts": {REASON_NAMES[k]: int(c) for k, c in enumerate(np.bincount(t["direct_reason"].astype(int),
+                                                                                          minlength=len(REASONS)))},
+        "neighbour_agreement": neighbour_agreement(passed, t["candidate_pose_idx"]),
+        "cost_of_passed_rad": {"mean": float(cost.mean()) if cost.size else None,
+                               "min": float(cost.min()) if cost.size else None,
+                               "max": float(cost.max()) if cost.size else None},
+        "cpu_seconds_per_accepted_sample": float(cpu.mean()),
+        "cpu_seconds_total": float(cpu.sum()),
+        "draws_per_sample_mean": float(t["draws"].mean()),
+        "ompl_calls_per_sample_mean": float(t["ompl_calls"].mean()),
+        "ompl_unsolved_total": int((t["ompl_calls"] - t["ompl_solved"]).sum()),
+        "planner_guard_hits_total": int(t["guard_hits"].sum()),
+        "objects_count": np.bincount(t["object_id"].astype(int)).tolist(),
+    }
+
+
+def main(argv=None) -> int:
+    """``python -m tasks.reorientation.stats [--tables DIR]``: print each split's statistics as JSON."""
+    import argparse
+    import json
+    import sys
+
+    from .tables import TableError, load_split
+    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.stats", description=main.__doc__)
+    p.add_argument("--tables", default="data/reorientation/tables")
+    p.add_argument("--split", action="append", choices=["train", "test"], default=None)
+    p.add_argument("--seed", type=int, default=0, help="unused (the statistics are exact); kept for CLI uniformity")
+    a = p.parse_args(argv)
+    out = {}
+    for split in a.split or ["train", "test"]:
+        try:
+            t, _ = load_split(split, a.tables)
+        except TableError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        out[split] = table_stats(t)
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
