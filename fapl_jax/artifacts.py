@@ -7,10 +7,13 @@ another configuration is a one-line error rather than a crash deep inside JAX.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import hashlib
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -131,19 +134,23 @@ def read_run_manifest(folder: str | os.PathLike, task: str, required: tuple[str,
     folder = Path(folder)
     fix = f"rebuild with `python train.py --task {task} --out {folder}`"
     path = folder / "manifest.json"
+    if not folder.is_dir():
+        raise UserError(f"--checkpoints {folder}: the folder is missing; make one with "
+                        f"`python train.py --task {task} --out runs/{task}`")
     if not path.is_file():
         raise UserError(f"--checkpoints {folder}: no manifest.json; {fix}")
     try:
         manifest = json.loads(path.read_text())
+        other = manifest.get("task")
+        if isinstance(other, str) and other != task:
+            raise UserError(f"{folder} holds a {other} checkpoint; --task {task} needs one made "
+                            f"by train.py --task {task}")
         missing = [k for k in ("task", "files", *required) if k not in manifest]
         files = dict(manifest.get("files", {}))
     except (ValueError, TypeError, AttributeError) as exc:
         raise UserError(f"--checkpoints {folder}: manifest.json is malformed ({exc!r}); {fix}")
     if missing:
         raise UserError(f"--checkpoints {folder}: manifest.json lacks {missing}; {fix}")
-    if manifest["task"] != task:
-        raise UserError(f"--checkpoints {folder} holds {manifest['task']!r} checkpoints, not "
-                        f"{task!r}: pass a folder written by `python train.py --task {task}`")
     verify_files(folder, files, fix)
     return manifest
 
@@ -181,8 +188,8 @@ def load_checkpoint(path: str | os.PathLike, template: Any, task: str) -> tuple[
         raise UserError(f"checkpoint {path} has schema {schema!r}, expected "
                         f"{CHECKPOINT_SCHEMA!r}: {rebuild}")
     if manifest.get("task") != task:
-        raise UserError(f"checkpoint {path} was made for task {manifest.get('task')!r}, not "
-                        f"{task!r}: pass a {task} checkpoint folder or {rebuild}")
+        raise UserError(f"{path} holds a {manifest.get('task')} checkpoint; --task {task} needs "
+                        f"one made by train.py --task {task}")
     problems = _shape_mismatches(serialization.to_state_dict(template), state)
     if problems:
         raise UserError(f"checkpoint {path} does not match this configuration "
@@ -206,3 +213,79 @@ def reusable_checkpoint(path: str | os.PathLike, template: Any, task: str,
         return None
     print(f"reusing {path}")
     return params, manifest
+
+
+# ------------------------------------------------------------------ staged run folders
+
+def staging_dir(out: str | os.PathLike) -> Path:
+    """The hidden sibling a run is built in before it replaces ``out``: ``.NAME.partial``."""
+    out = Path(out)
+    return out.parent / f".{out.name}.partial"
+
+
+def _seed_from(src: Path, dst: Path) -> None:
+    """Hard-link (copy where links fail) src's files into dst. Safe because every artifact is
+    replaced by rename, never rewritten in place, so a link never changes the old run."""
+    for item in src.iterdir():
+        target = dst / item.name
+        if item.is_dir():
+            shutil.copytree(item, target, copy_function=_link_or_copy, dirs_exist_ok=True)
+        elif not target.exists():
+            _link_or_copy(item, target)
+
+
+def _link_or_copy(src, dst) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd = -100
+    rc = fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def swap_in(work: Path, out: Path) -> None:
+    """Make ``work`` the folder at ``out``; the old ``out`` (if any) is removed afterwards."""
+    if not out.exists():
+        os.rename(work, out)
+        return
+    if _exchange(work, out):
+        shutil.rmtree(work)
+        return
+    trash = out.parent / f".{out.name}.old"
+    shutil.rmtree(trash, ignore_errors=True)
+    os.rename(out, trash)
+    os.rename(work, out)
+    shutil.rmtree(trash)
+
+
+@contextlib.contextmanager
+def staged_folder(out: str | os.PathLike):
+    """Yield the folder to build a run in; on success it replaces ``out`` in one rename.
+
+    The run is built in ``staging_dir(out)``, which starts as links to ``out``'s files (so
+    "train or reuse" still finds an unchanged pi0). If the body raises or is interrupted, ``out``
+    is untouched and the staging folder is kept: rerunning the same command continues there.
+    """
+    out = Path(out)
+    work = staging_dir(out)
+    if work.is_dir():
+        print(f"continuing the unfinished run in {work}")
+    else:
+        work.mkdir(parents=True)
+        if out.is_dir():
+            _seed_from(out, work)
+    yield work
+    swap_in(work, out)

@@ -22,18 +22,80 @@ def load_task_cli(name: str):
     return importlib.import_module(TASKS[name])
 
 
+def _task_usages(kind: str) -> str:
+    """Epilog of ``--help`` without ``--task``: where each task's flags are listed."""
+    script = "train.py" if kind == "train" else "evaluate.py"
+    return "task flags (with defaults): " + "; ".join(
+        f"python {script} --task {name} --help" for name in sorted(TASKS))
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    """Append every flag's default to its help (flags without help included; not None/False)."""
+    for action in parser._actions:
+        d = action.default
+        if not action.option_strings or d is None or d is False or d is argparse.SUPPRESS:
+            continue
+        if "%(default)" not in (action.help or ""):
+            action.help = ((action.help or "") + " (default: %(default)s)").strip()
+
+
+def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=doc.strip().splitlines()[0],
+                                     epilog=None if with_task else _task_usages(kind),
+)
+    parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
+    parser.add_argument("--seed", type=int, default=0, help=seed_help)
+    parser.add_argument("--force", action="store_true",
+                        help="allow writing into the shipped data/ folder and replacing a "
+                             "complete run (built beside it, swapped in at the end)")
+    return parser
+
+
+def _check(kind: str, cli, args: argparse.Namespace) -> None:
+    """Every flag and path, before any compute (one-line UserError on the first problem)."""
+    from fapl_jax import cli_checks as cc
+
+    for flag in ("seeds", "num_updates", "pi0_epochs", "eval_seeds"):
+        cc.at_least(f"--{flag.replace('_', '-')}", getattr(args, flag, None), 1)
+    cc.at_least("--max-train-samples", getattr(args, "max_train_samples", None), 0)
+    for flag in ("train_logits", "test_logits"):
+        cc.input_file(f"--{flag.replace('_', '-')}", getattr(args, flag, None))
+    cc.output_dir("--out", args.out, args.force)
+    if getattr(args, "plot", None) is not None:
+        cc.output_dir("--plot", args.plot, args.force)
+    if kind == "train":
+        cc.complete_run("--out", args.out, args.force)
+    else:
+        cc.checkpoint_dir(args.checkpoints, args.task)
+    hook = getattr(cli, f"check_{kind}_args", None)
+    if hook is not None:
+        hook(args)
+
+
+def _train_staged(cli, args: argparse.Namespace) -> None:
+    """Build the run beside --out and swap it in at the end: an interrupted or failed run
+    leaves the previous one intact (and its partial work for the next attempt)."""
+    from fapl_jax import artifacts
+
+    out = args.final_out = args.out
+    with artifacts.staged_folder(out) as work:
+        args.out = str(work)
+        cli.train(args)
+    print(f"finished: the run is now in {out}")
+
+
 def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = None) -> int:
     """Shared main of train.py (kind "train") and evaluate.py (kind "evaluate").
 
-    Parses ``--task`` first so the task can add its own flags, then runs the task's command;
-    a UserError is printed as one line and gives exit status 2.
+    Parses ``--task`` first so the task can add its own flags, checks every flag and path
+    before any compute, then runs the task's command. A UserError is printed as one line
+    and gives exit status 2; Ctrl-C prints one line saying what was kept and gives 130.
     """
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--task")
     known, _ = pre.parse_known_args(argv)
-    parser = argparse.ArgumentParser(description=doc.strip().splitlines()[0])
-    parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
-    parser.add_argument("--seed", type=int, default=0, help=seed_help)
+    parser = _parser(kind, doc, seed_help, bool(known.task))
+    args = None
     try:
         cli = load_task_cli(known.task) if known.task else None
         if cli is not None:
@@ -41,9 +103,27 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
                 parser.add_argument("--seeds", type=int, default=3,
                                     help="training seeds, vmapped together")
             getattr(cli, f"add_{kind}_args")(parser)
+        _show_defaults(parser)
         args = parser.parse_args(argv)
-        getattr(cli, kind)(args)
+        _check(kind, cli, args)
+        if kind == "train":
+            _train_staged(cli, args)
+        else:
+            getattr(cli, kind)(args)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(_interrupted(kind, args), file=sys.stderr)
+        return 130
     return 0
+
+
+def _interrupted(kind: str, args: argparse.Namespace | None) -> str:
+    from fapl_jax.artifacts import staging_dir
+
+    out = getattr(args, "final_out", None)
+    if kind != "train" or out is None:
+        return "interrupted: nothing was written after the last message above"
+    return (f"interrupted: {out} is unchanged; the finished parts are kept in "
+            f"{staging_dir(out)} and the same command continues from them")

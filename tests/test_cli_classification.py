@@ -131,7 +131,7 @@ def test_missing_task_flag_is_a_usage_error(train_script, capsys):
 @pytest.mark.parametrize("args,words", [
     (["--num-updates", "0"], ["--num-updates"]),
     (["--seeds", "0"], ["--seeds"]),
-    (["--test-logits", "x.npz"], ["--test-logits needs --train-logits"]),
+    (["--test-logits", str(ROOT / "README.md")], ["--test-logits needs --train-logits"]),
     (["--train-logits", "/nonexistent/train.npz"], ["--train-logits", "/nonexistent/train.npz",
                                                     "not found"]),
 ])

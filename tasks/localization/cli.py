@@ -92,6 +92,49 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", help="folder for the --case PNGs (Fig. 4 style)")
 
 
+def check_train_args(args: argparse.Namespace) -> None:
+    """--k and --methods before the (long) data generation and pi0 training."""
+    dcfg, _, _ = presets.configs(args.preset)
+    parse_ks(args.k, dcfg.size)
+    parse_methods(args.methods)
+
+
+def _num_test_samples(args, manifest: dict) -> int:
+    """How many samples --case can index: the stored S-1..S-3 (or the DSOM folder's scans)."""
+    if args.dsom:
+        return len(list((Path(args.dsom) / "scan").glob("*.png")))
+    stored = Path(args.checkpoints) / TEST_DATA
+    if stored.is_file():
+        try:
+            with np.load(stored, allow_pickle=False) as f:
+                return sum(len(f[f"{n}/poses"]) for n in data.SEQUENCES)
+        except Exception:  # a bad file is reported, with its fix, when it is loaded
+            pass
+    return len(data.SEQUENCES) * int(manifest["config"]["data"]["sequence_length"])
+
+
+def check_evaluate_args(args: argparse.Namespace) -> None:
+    """--k among the trained heads, --case in range, --dsom present; before any compute."""
+    from fapl_jax import cli_checks
+
+    manifest = load_run(Path(args.checkpoints))
+    size = int(manifest["config"]["data"]["size"])
+    trained = sorted({_split_head(h)[0] for h in manifest["heads"]})
+    if not trained:
+        raise UserError(f"--checkpoints {args.checkpoints} has no trained heads; train with "
+                        f"`python train.py --task {TASK} --k 15`")
+    if args.k != "all":
+        untrained = [k for k in parse_ks(args.k, size) if k not in trained]
+        if untrained:
+            raise UserError(f"--k {args.k}: no FA heads trained for k={untrained} in "
+                            f"{args.checkpoints}; trained: {','.join(map(str, trained))} "
+                            "(or --k all)")
+    cli_checks.together(args, "--case", "--plot")
+    if args.dsom:
+        cli_checks.input_dir("--dsom", args.dsom, (), "expected map/, scan/, pmap/ folders")
+    cli_checks.case_index(args.case, _num_test_samples(args, manifest), "the test sequences")
+
+
 # --------------------------------------------------------------------------------- train
 
 def _fa_checkpoint(out: Path, k: int, method: str) -> Path:

@@ -41,6 +41,56 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for RE and LPRE")
     p.add_argument("--case", type=int, help="test sample to draw (with --plot)")
     p.add_argument("--plot", help="folder for the Fig. 5-style PNG of --case")
+    p.add_argument("--allow-table-mismatch", action="store_true",
+                   help="only warn when --tables differ from those the checkpoints were "
+                        "trained with")
+
+
+def _check_tables(folder: str, splits: tuple[str, ...]) -> dict:
+    """--tables holds a manifest and the splits' files; returns the tables' manifest."""
+    import json
+
+    from fapl_jax import cli_checks
+
+    fix = "generate them with python -m tasks.reorientation.generate (see its README)"
+    cli_checks.input_dir("--tables", folder, ("manifest.json",) +
+                         tuple(f"{s}.npz" for s in splits), fix)
+    try:
+        manifest = json.loads((Path(folder) / "manifest.json").read_text())
+        entries = {s: manifest["splits"][s] for s in splits}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--tables {folder}: manifest.json has no entry for {exc}; {fix}")
+    return entries
+
+
+def check_train_args(args: argparse.Namespace) -> None:
+    _check_tables(args.tables, ("train", "test"))
+
+
+def check_evaluate_args(args: argparse.Namespace) -> None:
+    """--tables present and the ones the checkpoints were trained with; --case in range."""
+    import json
+    import sys
+
+    from fapl_jax import cli_checks
+
+    entries = _check_tables(args.tables, ("test",))
+    cli_checks.together(args, "--case", "--plot")
+    cli_checks.case_index(args.case, int(entries["test"].get("num_samples", 0)),
+                          f"the test tables in {args.tables}")
+    try:
+        trained = json.loads((Path(args.checkpoints) / "manifest.json").read_text()).get(
+            "tables_sha256", {}).get("test")
+    except (ValueError, AttributeError):
+        trained = None  # a malformed manifest is reported when the run is loaded
+    have = entries["test"].get("sha256")
+    if trained and have != trained:
+        msg = (f"--tables {args.tables}: test.npz (sha256 {str(have)[:12]}, "
+               f"{entries['test'].get('num_samples')} samples) is not the table "
+               f"--checkpoints {args.checkpoints} was trained with (sha256 {trained[:12]})")
+        if not args.allow_table_mismatch:
+            raise UserError(msg + "; pass those tables, or --allow-table-mismatch")
+        print(f"warning: {msg}; evaluating anyway (--allow-table-mismatch)", file=sys.stderr)
 
 
 def _subset(table: dict, n: int) -> dict:
@@ -191,11 +241,7 @@ def evaluate(args: argparse.Namespace) -> None:
     out = Path(args.out)
     artifacts.atomic_write_json(out / "results.json", results)
     print(f"wrote {out / 'results.json'}")
-    if args.case is not None or args.plot:
-        if args.case is None or not args.plot:
-            raise UserError("--case I and --plot DIR go together")
-        if not 0 <= args.case < n:
-            raise UserError(f"--case {args.case}: pick a test sample in [0, {n - 1}]")
+    if args.case is not None:  # range and --plot checked before any work (check_evaluate_args)
         from tasks.reorientation import plots
 
         path = plots.plot_case(Path(args.plot), args.case, samples, fa, test)

@@ -1,0 +1,144 @@
+"""Fail-fast checks of command-line flags and paths, run before any compute.
+
+Every check raises a one-line :class:`UserError` that names the flag, the value and the fix;
+the CLIs print it and exit with status 2. Output checks never create anything: a bad input
+leaves the file tree exactly as it was.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+from fapl_jax.errors import UserError
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "data"
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+        return True
+    except ValueError:
+        return False
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _writable(folder: Path) -> bool:
+    """Can a file be made in ``folder``? Tried for real (root passes os.access everywhere);
+    the probe file is removed at once."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".fapl-write-probe-")
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
+def output_dir(flag: str, value: str | os.PathLike, force: bool = False) -> Path:
+    """An output folder that can be written: not a file, not below a file, writable, and not
+    inside the shipped ``data/`` unless ``force``. Nothing is created here."""
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {value}: is an existing file, not a folder; pass a folder path")
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise UserError(f"{flag} {value}: {base} is a file, so the folder cannot be made; "
+                        "pass another path")
+    if not _writable(base):
+        raise UserError(f"{flag} {value}: {base} is not writable; pass a folder you can write")
+    if _inside(path, SHIPPED) and not force:
+        raise UserError(f"{flag} {value}: is inside the shipped data/ folder; write to runs/... "
+                        "instead, or pass --force to replace shipped artifacts")
+    return path
+
+
+def complete_run(flag: str, value: str | os.PathLike, force: bool,
+                 marker: str = "manifest.json") -> None:
+    """Refuse to write into a folder that already holds a complete run unless ``force``."""
+    path = Path(value)
+    if (path / marker).is_file() and not force:
+        raise UserError(f"{flag} {value}: already holds a complete run ({marker}); pass --force "
+                        "to replace it (built beside it and swapped in at the end) or choose "
+                        "a new folder")
+
+
+def input_file(flag: str, value: str | os.PathLike | None) -> Path | None:
+    """An existing, readable regular file (None passes through: the flag was not given)."""
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.exists():
+        raise UserError(f"{flag} {value}: file not found")
+    if not path.is_file():
+        raise UserError(f"{flag} {value}: is a folder, not a file")
+    if not os.access(path, os.R_OK):
+        raise UserError(f"{flag} {value}: is not readable")
+    return path
+
+
+def input_dir(flag: str, value: str | os.PathLike | None, needs: Iterable[str] = (),
+              fix: str = "") -> Path | None:
+    """An existing folder holding every file in ``needs`` (None passes through)."""
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.exists():
+        raise UserError(f"{flag} {value}: the folder is missing" + (f"; {fix}" if fix else ""))
+    if not path.is_dir():
+        raise UserError(f"{flag} {value}: is a file, not a folder")
+    lacking = [n for n in needs if not (path / n).is_file()]
+    if lacking:
+        raise UserError(f"{flag} {value}: has no {', '.join(lacking)}" +
+                        (f"; {fix}" if fix else ""))
+    return path
+
+
+def at_least(flag: str, value: int | None, low: int) -> None:
+    if value is not None and value < low:
+        raise UserError(f"{flag} {value}: must be >= {low}")
+
+
+def folder_task(folder: str | os.PathLike) -> str | None:
+    """The task a checkpoint folder was made for (its manifest.json's "task"), else None."""
+    try:
+        task = json.loads((Path(folder) / "manifest.json").read_text()).get("task")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return task if isinstance(task, str) else None
+
+
+def checkpoint_dir(value: str | os.PathLike, task: str, flag: str = "--checkpoints") -> Path:
+    """A folder written by ``train.py --task task``: present, with a manifest of that task."""
+    fix = f"make one with `python train.py --task {task} --out runs/{task}`"
+    path = input_dir(flag, value, ("manifest.json",), fix)
+    other = folder_task(path)
+    if other is not None and other != task:
+        raise UserError(f"{flag} {value} holds a {other} checkpoint; --task {task} needs one "
+                        f"made by train.py --task {task}")
+    return path
+
+
+def case_index(value: int | None, total: int, what: str) -> None:
+    if value is not None and not 0 <= value < total:
+        raise UserError(f"--case {value}: {what} hold {total} samples; use 0..{total - 1}")
+
+
+def together(args, *flags: str) -> None:
+    """Flags that only make sense together (all given or none)."""
+    given = [getattr(args, f.lstrip("-").replace("-", "_")) is not None for f in flags]
+    if any(given) and not all(given):
+        raise UserError(f"{' and '.join(flags)} go together: pass all of them or none")
