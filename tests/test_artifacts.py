@@ -167,3 +167,72 @@ def test_json_is_strict_with_nan_as_null(tmp_path):
     text = path.read_text()
     assert "NaN" not in text and "Infinity" not in text
     assert json.loads(text) == {"tns": None, "x": [1.0, None], "k": 2}
+
+
+# ------------------------------------------------------------------ run manifests, staging
+
+def _run_folder(folder, task="classification"):
+    artifacts.atomic_write_bytes(folder / "pi0.msgpack", b"pi0")
+    artifacts.atomic_write_json(folder / "manifest.json", {
+        "task": task, "files": {"pi0.msgpack": artifacts.file_sha256(folder / "pi0.msgpack")}})
+    return folder
+
+
+def test_run_manifest_of_another_task_names_both_tasks(tmp_path):
+    folder = _run_folder(tmp_path, "reorientation")
+    with pytest.raises(UserError) as exc:
+        artifacts.read_run_manifest(folder, "classification", ())
+    assert str(exc.value) == (f"{folder} holds a reorientation checkpoint; --task "
+                              "classification needs one made by train.py --task classification")
+
+
+def test_run_manifest_of_a_missing_folder_says_missing(tmp_path):
+    with pytest.raises(UserError) as exc:
+        artifacts.read_run_manifest(tmp_path / "gone", "classification", ())
+    _assert_one_line_naming(exc, tmp_path / "gone", "missing")
+
+
+def test_staged_folder_swaps_in_a_finished_run(tmp_path):
+    out = _run_folder(tmp_path / "run")
+    old_inode = (out / "pi0.msgpack").stat().st_ino
+    with artifacts.staged_folder(out) as work:
+        assert work == tmp_path / ".run.partial"
+        assert (work / "pi0.msgpack").stat().st_ino == old_inode  # linked, not copied
+        artifacts.atomic_write_bytes(work / "fmp2.msgpack", b"new")
+        assert not (out / "fmp2.msgpack").exists()  # the old run is untouched until the end
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    assert (out / "fmp2.msgpack").read_bytes() == b"new"
+    assert (out / "pi0.msgpack").read_bytes() == b"pi0"
+
+
+def test_staged_folder_keeps_the_old_run_when_interrupted(tmp_path):
+    out = _run_folder(tmp_path / "run")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(KeyboardInterrupt):
+        with artifacts.staged_folder(out) as work:
+            artifacts.atomic_write_bytes(work / "pi0.msgpack", b"half-trained")
+            raise KeyboardInterrupt
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert (work / "pi0.msgpack").read_bytes() == b"half-trained"  # kept for the rerun
+    with artifacts.staged_folder(out) as again:
+        assert again == work and (again / "pi0.msgpack").read_bytes() == b"half-trained"
+    assert (out / "pi0.msgpack").read_bytes() == b"half-trained"
+    assert not work.exists()
+
+
+def test_staged_folder_into_a_new_path(tmp_path):
+    out = tmp_path / "a" / "new"
+    with artifacts.staged_folder(out) as work:
+        artifacts.atomic_write_json(work / "manifest.json", {"task": "x"})
+    assert json.loads((out / "manifest.json").read_text()) == {"task": "x"}
+    assert os.listdir(tmp_path / "a") == ["new"]
+
+
+def test_swap_in_without_renameat2(tmp_path, monkeypatch):
+    out, work = _run_folder(tmp_path / "run"), tmp_path / "w"
+    work.mkdir()
+    (work / "x").write_text("new")
+    monkeypatch.setattr(artifacts, "_exchange", lambda a, b: False)
+    artifacts.swap_in(work, out)
+    assert [p.name for p in out.iterdir()] == ["x"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
