@@ -7,6 +7,11 @@ a minibatch of episodes, unrolls the Q-network over each episode exactly (so FMP
 the true history, no burn-in) and regresses Q(s_t, a_t) onto
 ``r_t + gamma * (1 - done_t) * max_{a untried at t+1} Q_target(s_{t+1}, a)``.
 The trial limit T is terminal (the task ends there). ``jax.vmap(train)`` trains seeds at once.
+
+LAPACK rule: ``init_params`` runs inside that vmap, so ``make_train`` makes it sequential over
+seeds (``fapl_jax.batching.unbatched``, bit-identical values); any other LAPACK op a task puts
+under the vmap (QR, SVD, eigh, solve, orthogonal initializers) must be wrapped the same way or
+it can deadlock on CPU (jaxlib 0.10.x; see ``fapl_jax.batching``).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from fapl_jax.batching import unbatched
 from fapl_jax.episode import batch_rollout, replay_memory
 from fapl_jax.policies import QFunction, epsilon_greedy_policy
 from fapl_jax.spec import EpisodeSpec
@@ -125,7 +131,8 @@ def make_train(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig,
         n = jax.tree_util.tree_leaves(samples)[0].shape[0]
         first = jax.tree_util.tree_map(lambda x: x[0], samples)
         key, k_init = jax.random.split(key)
-        params = init_params(k_init) if init_params else qf.init(k_init, first["obs"])
+        init = (lambda k, obs: init_params(k)) if init_params else qf.init
+        params = unbatched(init)(k_init, first["obs"])  # per seed under vmap: the LAPACK rule
         carry0 = (params, params, tx.init(params), _empty_buffer(cfg, t_max), key)
 
         def loss_fn(params, target_params, batch):

@@ -5,12 +5,19 @@ FMP-2 (recurrent memory): e = E_o'(o) at t=0, E_m(m_t) after;  Q = D(GRU(e, h))
 
 E_o(o) is pi0's frozen observation encoder: the engine receives its output, cached once per
 sample, as ``obs["features"]``; the modules here hold only the trainable FA parts.
+
+Seeds are trained under ``jax.vmap``, parameter init included: an initializer that calls
+LAPACK (QR, SVD, ...; Flax's orthogonal GRU init) must be wrapped with
+``fapl_jax.batching.unbatched_initializer`` or it can deadlock on CPU (see
+``fapl_jax.batching``). FMP2's GRU does this already.
 """
 
 from __future__ import annotations
 
 import flax.linen as nn
 import jax.numpy as jnp
+
+from fapl_jax.batching import orthogonal_init
 
 
 class Identity(nn.Module):
@@ -56,7 +63,8 @@ class FMP2(nn.Module):
         e_obs = self.obs_encoder(features)
         e_mem = self.memory_encoder(memory)
         e = jnp.where(first, e_obs, e_mem)
-        carry, h = nn.GRUCell(features=self.hidden)(carry, e)
+        # orthogonal_init: Flax's default recurrent init, run per seed under vmap (LAPACK rule)
+        carry, h = nn.GRUCell(features=self.hidden, recurrent_kernel_init=orthogonal_init())(carry, e)
         return self.decoder(h).astype(jnp.float32), carry
 
 
