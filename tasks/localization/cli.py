@@ -1,7 +1,8 @@
 """train/evaluate commands for global localization (k x k self-assessment).
 
     python train.py --task localization [--k 15|5|9|all] [--preset default|tiny] [--out DIR]
-    python evaluate.py --task localization [--k 5|9|15|all] [--case N --plot DIR]
+                    [--dsom-train DIR [--dsom-fa DIR]]
+    python evaluate.py --task localization [--k 5|9|15|all] [--case N --plot DIR] [--dsom DIR]
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from fapl_jax import artifacts, dqn, evaluation, policies
 from fapl_jax.errors import UserError
 from fapl_jax.progress import host_progress
-from tasks.localization import data, pi0, presets, pretrain, task
+from tasks.localization import data, dsom, pi0, presets, pretrain, task
 
 TASK = "localization"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
@@ -80,6 +81,10 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate)
     p.add_argument("--pi0-epochs", type=int, help="behaviour-cloning epochs (preset's default)")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
+    p.add_argument("--dsom-train", help="train on a DSOM (AdaM_MCL) folder instead of the "
+                   "generated data: pi0 on it (its train/), the FA heads on --dsom-fa")
+    p.add_argument("--dsom-fa", help="DSOM folder for the FA heads (default: --dsom-train's "
+                   "val/, else a held-out quarter of it)")
 
 
 def add_evaluate_args(p: argparse.ArgumentParser) -> None:
@@ -87,7 +92,8 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/localization/eval", help="folder for results.json")
     p.add_argument("--k", default="all", help="5, 9, 15, a list like 5,15, or all (trained)")
     p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for LPRE")
-    p.add_argument("--dsom", help="evaluate on a folder in the DSOM layout instead of S-1..S-3")
+    p.add_argument("--dsom", help="evaluate on a DSOM (AdaM_MCL) folder instead of S-1..S-3: "
+                   "a sample folder, its val/ (else train/), or each sample subfolder")
     p.add_argument("--case", type=int, help="test sample index (S-1, S-2, S-3 concatenated)")
     p.add_argument("--plot", help="folder for the --case PNGs (Fig. 4 style)")
 
@@ -178,13 +184,17 @@ def train(args: argparse.Namespace) -> None:
         raise UserError("--num-updates and --seeds must be >= 1")
     ks, methods = parse_ks(args.k, dcfg.size), parse_methods(args.methods)
     t0 = time.time()
-    splits = data.make_splits(args.data_seed, dcfg)
+    splits, dsom_record = _training_data(args, dcfg)
     data_s = time.time() - t0
-    print(f"generated data in {data_s:.1f} s: " +
+    print(f"{'read' if dsom_record else 'generated'} data in {data_s:.1f} s: " +
           ", ".join(f"{k} {len(v['poses'])}" for k, v in splits.items()))
+    source = {"pi0_sha256": data.split_hash(splits["pi0"])} if dsom_record else None
     params0, pi0_manifest = pretrain.train_or_load_pi0(out, args.seed, args.data_seed, splits,
-                                                       dcfg, ncfg, bcfg, args.retrain_pi0)
+                                                       dcfg, ncfg, bcfg, args.retrain_pi0,
+                                                       source=source)
+    t0 = time.time()
     samples = _fa_samples(params0, ncfg, splits["fa"])
+    cache_s = time.time() - t0
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
                               learning_rate=args.lr,
                               progress_every=max(1, args.num_updates // 100))
@@ -207,16 +217,46 @@ def train(args: argparse.Namespace) -> None:
                                        **stats}
             print(f"{method} k={k}: {seconds:.0f} s, collect success "
                   f"{stats['first_collect_success']} -> {stats['final_collect_success']}")
+    cost = _cost_per_sample(dsom_record, pi0_manifest, bcfg, len(splits["pi0"]["poses"]),
+                            cache_s / len(splits["fa"]["poses"]), heads, cfg)
+    print("cost per sample: " + ", ".join(f"{k} {v}" for k, v in cost.items()))
     run_manifest = artifacts.make_manifest(
-        TASK, args.seed, pretrain.pi0_config_dict(args.seed, args.data_seed, dcfg, ncfg, bcfg),
+        TASK, args.seed,
+        pretrain.pi0_config_dict(args.seed, args.data_seed, dcfg, ncfg, bcfg, source),
         started, role="run", preset=args.preset, data_seconds=round(data_s, 1),
         data_hashes={k: data.split_hash(v) for k, v in splits.items()},
         pi0={"file": "pi0.msgpack", "top1_within_k": pi0_manifest["top1_within_k"],
              "train_seconds": pi0_manifest.get("train_seconds")},
-        heads=heads)
-    data.save_splits(out / TEST_DATA, {n: splits[n] for n in data.SEQUENCES})
+        heads=heads, dsom=dsom_record, cost_per_sample=cost)
+    if dsom_record is None:
+        data.save_splits(out / TEST_DATA, {n: splits[n] for n in data.SEQUENCES})
     artifacts.atomic_write_json(run_path, run_manifest)
-    print(f"wrote {out}/{TEST_DATA} and {out}/manifest.json in {time.time() - started:.0f} s")
+    print(f"wrote {out}/manifest.json in {time.time() - started:.0f} s")
+
+
+def _training_data(args, dcfg: data.DataConfig) -> tuple[dict, dict | None]:
+    """Generated splits (--data-seed), or DSOM folders (--dsom-train [--dsom-fa]) and the
+    reader's record for the manifest."""
+    if args.dsom_train is None:
+        if args.dsom_fa is not None:
+            raise UserError("--dsom-fa DIR goes with --dsom-train DIR (the folder pi0 trains on)")
+        return data.make_splits(args.data_seed, dcfg), None
+    return dsom.training_splits(args.dsom_train, args.dsom_fa, dcfg.size, args.data_seed,
+                                dcfg.fa_maps * dcfg.fa_poses_per_map)
+
+
+def _cost_per_sample(record, pi0_manifest: dict, bcfg, n_pi0: int, cache_s: float,
+                     heads: dict, cfg: dqn.DQNConfig) -> dict:
+    """Wall milliseconds per sample of each stage (this run's, or the reused pi0's)."""
+    episodes = cfg.num_updates * cfg.episodes_per_update
+    cost = {"read_ms": record["read_ms_per_sample"] if record else None,
+            "pi0_bc_ms_per_epoch": round(1000 * (pi0_manifest.get("train_seconds") or 0.0)
+                                         / (bcfg.epochs * n_pi0), 2),
+            "E_o_cache_ms": round(1000 * cache_s, 2)}
+    for name, h in heads.items():
+        cost[f"dqn_{name}_ms_per_episode"] = round(
+            1000 * h["train_seconds"] / (episodes * h["num_seeds"]), 2)
+    return cost
 
 
 def _split_head(name: str) -> tuple[int, str]:
@@ -253,12 +293,19 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     return qf, params
 
 
-def eval_splits(args, manifest: dict, dcfg: data.DataConfig) -> dict[str, dict]:
+def eval_splits(args, manifest: dict, dcfg: data.DataConfig,
+                infos: list | None = None) -> dict[str, dict]:
     """S-1..S-3: stored CKPT/test_data.npz if present, else regenerated from the run's data
-    seed; either way checked against the run's hashes. Or a DSOM folder (one sequence)."""
-    if args.dsom:
-        split = data.read_dsom(args.dsom, dcfg.size)
-        return {Path(args.dsom).name or "dsom": split}
+    seed; either way checked against the run's hashes. Or the sequences of a DSOM folder
+    (the reader's info of each appended to ``infos``)."""
+    if getattr(args, "dsom", None):
+        parts, read = dsom.read_parts(args.dsom, "evaluate", dcfg.size)
+        if infos is not None:
+            infos.extend(dict(i, name=n) for (n, _), i in zip(parts, read))
+        return dict(parts)
+    if manifest["config"].get("dsom"):
+        raise UserError(f"--checkpoints {args.checkpoints} was trained on DSOM folders and has "
+                        "no generated test sequences: evaluate with --dsom DIR")
     stored = Path(args.checkpoints) / TEST_DATA
     if stored.is_file():
         return data.load_splits(stored, manifest.get("data_hashes", {}))
@@ -345,7 +392,8 @@ def evaluate(args: argparse.Namespace) -> None:
     if (args.case is None) != (args.plot is None):
         raise UserError("--case N and --plot DIR go together")
     params0, _ = pretrain.load_pi0(ckpt / "pi0.msgpack", ncfg, size)
-    splits = eval_splits(args, manifest, dcfg)
+    infos: list = []
+    splits = eval_splits(args, manifest, dcfg, infos)
     total = sum(len(s["poses"]) for s in splits.values())
     if args.case is not None and not 0 <= args.case < total:
         raise UserError(f"--case {args.case}: the test sequences hold {total} samples; "
@@ -382,7 +430,7 @@ def evaluate(args: argparse.Namespace) -> None:
         print()
     results["manifest"] = artifacts.make_manifest(
         TASK, args.seed, {"eval_seeds": args.eval_seeds, "k": ks}, started,
-        checkpoints=str(ckpt), dsom=args.dsom, trained_with={
+        checkpoints=str(ckpt), dsom=args.dsom, dsom_files=infos or None, trained_with={
             "code_version": manifest.get("code_version"), "config": manifest["config"],
             "heads": manifest["heads"]})
     out = Path(args.out)

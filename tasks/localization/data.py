@@ -1,4 +1,4 @@
-"""Dataset splits (regenerated bit-identically from a seed) and the DSOM folder reader.
+"""Dataset splits, regenerated bit-identically from a seed (DSOM folders: ``dsom.py``).
 
 A *split* is a dict of NumPy arrays:
   maps      [M, H, W] bool   occupancy (True = occupied)
@@ -205,69 +205,3 @@ def load_splits(path: str | Path, hashes: dict[str, str], names=SEQUENCES) -> di
                             f"{fix}")
         out[name] = split
     return out
-
-
-# ----------------------------------------------------------------------------- DSOM reader
-
-def _read_png(path: Path, size: int) -> np.ndarray:
-    """A PNG as a [size, size] uint8 grey image (nearest-neighbour resize)."""
-    from PIL import Image
-
-    try:
-        with Image.open(path) as im:
-            im = im.convert("L")
-            if im.size != (size, size):
-                im = im.resize((size, size), Image.NEAREST)
-            return np.asarray(im, np.uint8)
-    except Exception as exc:
-        raise UserError(f"{path}: not a readable PNG ({type(exc).__name__}); "
-                        "DSOM folders hold 8-bit PNGs (0 = free, 255 = occupied)")
-
-
-def read_dsom(folder: str | Path, size: int = 128) -> dict:
-    """Read a folder in the public DSOM layout into a split (see module docstring).
-
-    Layout: ``map/*.png`` (one per sample, or a single map shared by all samples),
-    ``scan/*.png`` (robot-centred scan, 255 = endpoint), ``pmap/*.png`` (pose map: the true
-    cell is its brightest pixel), ``rotation/*.txt`` (heading in degrees; the scan is rotated
-    by it into the map frame when non-zero). Files pair by name stem; images are resized to
-    ``size`` x ``size``. Pixels >= 128 count as occupied / endpoint.
-    """
-    folder = Path(folder)
-    fix = "expected map/, scan/, pmap/ (and optionally rotation/) with matching *.png names"
-    for sub in ("map", "scan", "pmap"):
-        if not (folder / sub).is_dir():
-            raise UserError(f"DSOM folder {folder}: no {sub}/ subfolder; {fix}")
-    stems = sorted(p.stem for p in (folder / "scan").glob("*.png"))
-    if not stems:
-        raise UserError(f"DSOM folder {folder}: scan/ holds no .png files; {fix}")
-    map_files = sorted((folder / "map").glob("*.png"))
-    shared = len(map_files) == 1
-    grids, index, poses, scans = {}, [], [], []
-    for stem in stems:
-        mpath = map_files[0] if shared else folder / "map" / f"{stem}.png"
-        ppath = folder / "pmap" / f"{stem}.png"
-        for p in (mpath, ppath):
-            if not p.is_file():
-                raise UserError(f"DSOM folder {folder}: {p.relative_to(folder)} is missing "
-                                f"for scan/{stem}.png; {fix}")
-        grid = _read_png(mpath, size) >= 128
-        key = hashlib.sha1(grid.tobytes()).hexdigest()
-        index.append(grids.setdefault(key, (len(grids), grid))[0])
-        pmap = _read_png(ppath, size)
-        poses.append(np.unravel_index(int(np.argmax(pmap)), pmap.shape))
-        scan = (_read_png(folder / "scan" / f"{stem}.png", size) >= 128).astype(np.uint8)
-        rot = folder / "rotation" / f"{stem}.txt"
-        if rot.is_file():
-            try:
-                heading = float(rot.read_text().split()[0])
-            except (ValueError, IndexError):
-                raise UserError(f"{rot}: expected one number (heading in degrees)")
-            if heading % 360:
-                from scipy.ndimage import rotate
-
-                scan = (rotate(scan, heading, reshape=False, order=0) > 0).astype(np.uint8)
-        scans.append(scan)
-    maps_arr = np.stack([g for _, g in sorted(grids.values(), key=lambda x: x[0])])
-    return {"maps": maps_arr, "map_index": np.asarray(index, np.int32),
-            "poses": np.asarray(poses, np.int32), "scans": np.stack(scans)}

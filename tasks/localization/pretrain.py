@@ -18,9 +18,11 @@ KS = (5, 9, 15)
 
 
 def pi0_config_dict(seed: int, data_seed: int, dcfg: data.DataConfig, ncfg: pi0.NetConfig,
-                    bcfg: pi0.Pi0Config) -> dict:
-    return {"seed": seed, "data_seed": data_seed, "data": dataclasses.asdict(dcfg),
-            "net": dataclasses.asdict(ncfg), "bc": dataclasses.asdict(bcfg)}
+                    bcfg: pi0.Pi0Config, source: dict | None = None) -> dict:
+    """The config a pi0 is reused for; ``source`` names non-generated data (DSOM folders)."""
+    cfg = {"seed": seed, "data_seed": data_seed, "data": dataclasses.asdict(dcfg),
+           "net": dataclasses.asdict(ncfg), "bc": dataclasses.asdict(bcfg)}
+    return dict(cfg, dsom=source) if source else cfg
 
 
 def top1_within_k(logits: np.ndarray, poses: np.ndarray, width: int) -> dict:
@@ -47,13 +49,13 @@ def _accuracies(params: dict, ncfg: pi0.NetConfig, splits: dict, dcfg: data.Data
 
 def train_or_load_pi0(out: Path, seed: int, data_seed: int, splits: dict,
                       dcfg: data.DataConfig, ncfg: pi0.NetConfig, bcfg: pi0.Pi0Config,
-                      retrain: bool = False) -> tuple[dict, dict]:
+                      retrain: bool = False, source: dict | None = None) -> tuple[dict, dict]:
     """pi0 params from OUT/pi0.msgpack if made with this exact config, else trained anew.
 
     Returns (params, manifest); the manifest records top-1-within-k on every split.
     """
     path = out / "pi0.msgpack"
-    want = pi0_config_dict(seed, data_seed, dcfg, ncfg, bcfg)
+    want = pi0_config_dict(seed, data_seed, dcfg, ncfg, bcfg, source)
     if path.is_file() and not retrain:
         params, manifest = load_pi0(path, ncfg, dcfg.size)
         if manifest.get("config") == want:
