@@ -99,16 +99,31 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
 
 
 def check_train_args(args: argparse.Namespace) -> None:
-    """--k and --methods before the (long) data generation and pi0 training."""
+    """--k, --methods and the DSOM folders before the (long) data generation and training."""
     dcfg, _, _ = presets.configs(args.preset)
     parse_ks(args.k, dcfg.size)
     parse_methods(args.methods)
+    if args.dsom_fa is not None and args.dsom_train is None:
+        raise UserError("--dsom-fa DIR goes with --dsom-train DIR (the folder pi0 trains on)")
+    for flag, value in (("--dsom-train", args.dsom_train), ("--dsom-fa", args.dsom_fa)):
+        _dsom_scans(flag, value, "train")
+
+
+def _dsom_scans(flag: str, value: str | None, role: str) -> int:
+    """Scans in the sample folders a DSOM folder gives ``role`` (layout checked, one line)."""
+    if value is None:
+        return 0
+    try:
+        parts = dsom.dataset_parts(value, role)
+        return sum(len(dsom.numbered(path / "scan", ".png")) for _, path in parts)
+    except UserError as exc:
+        raise UserError(f"{flag}: {exc}")
 
 
 def _num_test_samples(args, manifest: dict) -> int:
     """How many samples --case can index: the stored S-1..S-3 (or the DSOM folder's scans)."""
     if args.dsom:
-        return len(list((Path(args.dsom) / "scan").glob("*.png")))
+        return _dsom_scans("--dsom", args.dsom, "evaluate")
     stored = Path(args.checkpoints) / TEST_DATA
     if stored.is_file():
         try:
@@ -136,8 +151,6 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
                             f"{args.checkpoints}; trained: {','.join(map(str, trained))} "
                             "(or --k all)")
     cli_checks.together(args, "--case", "--plot")
-    if args.dsom:
-        cli_checks.input_dir("--dsom", args.dsom, (), "expected map/, scan/, pmap/ folders")
     cli_checks.case_index(args.case, _num_test_samples(args, manifest), "the test sequences")
 
 
@@ -238,8 +251,6 @@ def _training_data(args, dcfg: data.DataConfig) -> tuple[dict, dict | None]:
     """Generated splits (--data-seed), or DSOM folders (--dsom-train [--dsom-fa]) and the
     reader's record for the manifest."""
     if args.dsom_train is None:
-        if args.dsom_fa is not None:
-            raise UserError("--dsom-fa DIR goes with --dsom-train DIR (the folder pi0 trains on)")
         return data.make_splits(args.data_seed, dcfg), None
     return dsom.training_splits(args.dsom_train, args.dsom_fa, dcfg.size, args.data_seed,
                                 dcfg.fa_maps * dcfg.fa_poses_per_map)

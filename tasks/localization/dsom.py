@@ -241,7 +241,7 @@ def dataset_parts(root: str | Path, role: str) -> list[tuple[str, Path]]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise UserError(f"DSOM folder {root} does not exist")
+        raise UserError(f"DSOM folder {root}: the folder is missing")
     if _is_sample_folder(root):
         return [(root.name or "dsom", root)] if role != "fa" else []
     halves = {n: root / n for n in ("train", "val") if (root / n).is_dir()}

@@ -157,7 +157,7 @@ def _err(folder, match):
 
 
 def test_bad_folders_are_one_line_errors(tmp_path):
-    _err(tmp_path / "nope", "does not exist")
+    _err(tmp_path / "nope", "the folder is missing")
     _err(tmp_path, "no scan/ subfolder, no train/ or val/")
     _write(tmp_path, (140, 130), "synthetic", 11)
     (tmp_path / "pmap" / "7.png").unlink()
