@@ -120,6 +120,18 @@ CASES = [
                                   "--out", "{tmp}/o"], ["--methods", "FMP-3"]),
     ("loc-train-out-is-file", T + ["--task", "localization", "--out", "{tmp}/afile"],
      ["--out", "afile"]),
+    # the reorientation table generator
+    ("gen-final-dir-shipped", GEN + ["--split", "test", "--final-dir",
+                                     str(DATA / "reorientation" / "tables")],
+     ["--final-dir", "data/", "--force"]),
+    ("gen-final-dir-holds-split", GEN + ["--split", "test", "--final-dir", "{tmp}/tables"],
+     ["--final-dir", "tables", "test split", "--force"]),
+    ("gen-zero-samples", GEN + ["--split", "train", "--num-samples", "0"],
+     ["--num-samples 0", ">= 1"]),
+    ("gen-zero-workers", GEN + ["--split", "train", "--workers", "0"], ["--workers 0"]),
+    ("gen-out-is-file", GEN + ["--split", "test", "--out", "{tmp}/afile"], ["--out", "afile"]),
+    ("gen-missing-objects", GEN + ["--split", "test", "--objects", "{tmp}/meshes"],
+     ["--objects", "meshes", "missing"]),
 ]
 
 
@@ -160,6 +172,16 @@ def test_enough_cases_across_commands():
     argvs = [" ".join(c[1]) for c in CASES]
     for task in ("classification", "reorientation", "localization"):
         assert sum(f"--task {task}" in a for a in argvs) >= 5
+    assert sum("tasks.reorientation.generate" in a for a in argvs) >= 5
+
+
+def test_generator_defaults_stay_out_of_data():
+    from tasks.reorientation.selfassess.generate import parse_args
+
+    for split in ("train", "test"):
+        a = parse_args(["--split", split])
+        for folder in (a.out, a.final_dir):
+            assert Path(folder).parts[0] == "runs", folder
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])

@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from fapl_jax.errors import UserError
+
 from . import feasibility as fz
 from . import workcell as wc
 from .grasps import NUM_GRASPS, grasp_settings_hash
@@ -45,7 +47,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", default=None, help="shard folder (default runs/reorientation/<split>-seed<S>)")
-    p.add_argument("--final-dir", default="data/reorientation/tables", help="where the merged split goes")
+    p.add_argument("--final-dir", default=os.path.join("runs", "reorientation", "tables"),
+                   help="where the merged split goes (the shipped tables in data/ need --force)")
+    p.add_argument("--force", action="store_true",
+                   help="allow writing into data/ and replacing a split the final dir already holds")
     p.add_argument("--shard-size", type=int, default=8)
     p.add_argument("--planner", choices=["rrtconnect", "rrt"], default="rrtconnect")
     p.add_argument("--planner-seed", type=int, default=0)
@@ -58,12 +63,38 @@ def parse_args(argv=None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.num_samples is None:
         a.num_samples = DEFAULT_SIZES[a.split]
-    for name in ("num_samples", "workers", "shard_size", "max_edge_checks"):
-        if getattr(a, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be >= 1 (got {getattr(a, name)})")
     if a.out is None:
         a.out = os.path.join("runs", "reorientation", f"{a.split}-seed{a.seed}")
     return a
+
+
+def check_args(a: argparse.Namespace) -> None:
+    """Every flag and path before any planning (one-line UserError, exit 2)."""
+    from fapl_jax import cli_checks as cc
+
+    for name in ("num_samples", "workers", "shard_size", "max_edge_checks"):
+        cc.at_least(f"--{name.replace('_', '-')}", getattr(a, name), 1)
+    cc.at_least("--max-shards", a.max_shards, 1)
+    cc.input_dir("--objects", a.objects, (), "pass a folder of .obj/.stl meshes")
+    for flag, value in (("--out", a.out), ("--cache", a.cache), ("--final-dir", a.final_dir)):
+        if value is not None:
+            cc.output_dir(flag, value, a.force)
+    if not a.no_merge and not a.force:
+        done = _merged_splits(a.final_dir)
+        if a.split in done:
+            raise UserError(f"--final-dir {a.final_dir}: already holds the {a.split} split "
+                            f"({done[a.split]} samples); pass --force to replace it (built "
+                            "beside it and swapped in at the end) or choose another --final-dir")
+
+
+def _merged_splits(final_dir: str) -> dict[str, int]:
+    """{split: num_samples} of the splits a final folder's manifest lists."""
+    try:
+        with open(os.path.join(final_dir, "manifest.json")) as f:
+            splits = json.load(f).get("splits", {})
+        return {k: v.get("num_samples") for k, v in splits.items()}
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def run_config(a: argparse.Namespace, objects) -> dict:
@@ -80,7 +111,14 @@ def run_config(a: argparse.Namespace, objects) -> dict:
 _W: dict = {}
 
 
-def _init_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed) -> None:
+def _init_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed, ticks=None) -> None:
+    """Per-process state. ``ticks``: a queue that gets one item per finished sample (the
+    parent's progress bar); pool workers leave Ctrl-C to the parent, which ends the pool."""
+    if ticks is not None:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _W["tick"] = lambda: ticks.put(1)
     fz.GRASP_CACHE_DIR = cache_dir
     _W.update(objects=get_objects(objects_dir), cfg=PlannerConfig(**cfg_kwargs), seed=seed, split=split,
               planner_seed=planner_seed)
@@ -92,8 +130,10 @@ def shard_path(out: str, k: int) -> str:
 
 def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:
     k, start, stop, out = job
-    samples = [fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"])
-               for i in range(start, stop)]
+    samples = []
+    for i in range(start, stop):
+        samples.append(fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"]))
+        _W["tick"]()
     save_table(shard_path(out, k), samples_to_table(samples))
     return k, stop - start, float(sum(s.seconds for s in samples))
 
@@ -139,13 +179,12 @@ def generate(a: argparse.Namespace) -> dict:
     t0 = time.time()
     from tqdm import tqdm
     bar = tqdm(total=a.num_samples, initial=sum(min((k + 1) * a.shard_size, a.num_samples) - k * a.shard_size
-                                                for k in done), desc=f"{a.split} samples", unit="sample")
+                                                for k in done), desc=f"{a.split} samples", unit="sample", smoothing=0.1)
     session = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "workers": a.workers,
                "shards": 0, "cpu_seconds": 0.0}
     run["sessions"].append(session)
 
     def record(res):
-        bar.update(res[1])
         session["shards"] += 1
         session["cpu_seconds"] += res[2]
         session["wall_seconds"] = time.time() - t0
@@ -155,12 +194,24 @@ def generate(a: argparse.Namespace) -> dict:
     if jobs:
         if a.workers == 1:
             _init_worker(*init)
+            _W["tick"] = lambda: bar.update(1)
             for j in jobs:
                 record(_run_shard(j))
         else:
-            with mp.get_context("spawn").Pool(a.workers, initializer=_init_worker, initargs=init) as pool:
-                for res in pool.imap_unordered(_run_shard, jobs):
-                    record(res)
+            import threading
+
+            ctx = mp.get_context("spawn")
+            ticks = ctx.Queue()
+            mover = threading.Thread(target=lambda: [bar.update(1) for _ in iter(ticks.get, None)],
+                                     daemon=True)
+            mover.start()
+            try:
+                with ctx.Pool(a.workers, initializer=_init_worker, initargs=init + (ticks,)) as pool:
+                    for res in pool.imap_unordered(_run_shard, jobs):
+                        record(res)
+            finally:
+                ticks.put(None)
+                mover.join(timeout=5)
     bar.close()
     run["wall_seconds"] = run["wall_seconds"] + (time.time() - t0)
     run.pop("wall_seconds_total", None)
@@ -246,14 +297,31 @@ def _versions() -> dict:
 def main(argv=None) -> int:
     a = parse_args(argv)
     try:
+        check_args(a)
         run = generate(a)
-    except (FileNotFoundError, ValueError) as e:
+    except (FileNotFoundError, ValueError, UserError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if not a.no_merge:
-        path = merge(a, run, a.merge_partial)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished shards are kept in {a.out}; the same command "
+              "continues from them", file=sys.stderr)
+        return 130
+    num_shards = -(-a.num_samples // a.shard_size)
+    if not a.no_merge and len(existing_shards(a.out, num_shards)) < num_shards \
+            and not a.merge_partial:
+        print(f"{len(existing_shards(a.out, num_shards))}/{num_shards} shards in {a.out}; not "
+              "merging (rerun to resume, or pass --merge-partial)")
+    elif not a.no_merge:
+        from fapl_jax.artifacts import staged_folder
+
+        final = a.final_dir
+        with staged_folder(final) as work:  # the old tables stay whole until the swap
+            a.final_dir = str(work)
+            path = merge(a, run, a.merge_partial)
+        a.final_dir = final
         if path:
-            print(f"wrote {path} and {os.path.join(a.final_dir, 'manifest.json')}")
+            print(f"wrote {os.path.join(final, os.path.basename(path))} and "
+                  f"{os.path.join(final, 'manifest.json')}")
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)          # skip nanobind's leak report for OMPL types at interpreter exit

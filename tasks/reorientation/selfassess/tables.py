@@ -109,6 +109,7 @@ def atomic_write_bytes(path: str, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; tables are shipped and shared
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
