@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -27,3 +28,20 @@ def host_progress(total: int, desc: str):
         yield tick
     finally:
         bar.close()
+
+
+def compile_timed(fn, *args, desc: str):
+    """``jax.jit(fn)`` compiled for ``args`` now, with its compile time printed, so that a
+    progress bar over the calls that follow shows run time and an ETA without compilation."""
+    import jax
+
+    started = time.time()
+    compiled = jax.jit(fn).lower(*args).compile()
+    print(f"{desc}: compiled in {time.time() - started:.1f} s", file=sys.stderr)
+    return compiled
+
+
+def bar(total: int, desc: str, unit: str = "it"):
+    """A tqdm bar on stderr with a rate (``unit``/s) and an ETA."""
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, mininterval=0.5,
+                leave=True)

@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from fapl_jax import progress
+
 
 class DigitsCNN(nn.Module):
     """[B, 8, 8, 1] -> logits [B, num_classes]."""
@@ -62,9 +64,16 @@ def train_pi0(key: jax.Array, images: np.ndarray, labels: np.ndarray,
         (params, opt_state), losses = jax.lax.scan(sgd_step, (params, opt_state), batches)
         return (params, opt_state), losses.mean()
 
-    run = jax.jit(lambda p, o, ks: jax.lax.scan(epoch, (p, o), ks))
-    (params, _), losses = run(params, tx.init(params), jax.random.split(k_loop, cfg.epochs))
-    return params, np.asarray(losses)
+    keys = jax.random.split(k_loop, cfg.epochs)
+    carry = (params, tx.init(params))
+    run = progress.compile_timed(epoch, carry, keys[0], desc="pi0 epoch")
+    losses = []
+    with progress.bar(cfg.epochs, "pi0 epochs", "epoch") as bar:
+        for key in keys:  # one jitted epoch per call: a bar with a rate, nothing else on host
+            carry, loss = run(carry, key)
+            losses.append(float(loss))
+            bar.update(1)
+    return carry[0], np.asarray(losses, np.float32)
 
 
 def pi0_logits(params: dict, images: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ import numpy as np
 
 from fapl_jax import artifacts, dqn, evaluation, policies
 from fapl_jax.errors import UserError
+from fapl_jax import progress
 from fapl_jax.progress import host_progress
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 
@@ -409,11 +410,17 @@ def evaluate(args: argparse.Namespace) -> None:
     if args.case is not None and not 0 <= args.case < total:
         raise UserError(f"--case {args.case}: the test sequences hold {total} samples; "
                         f"use 0..{total - 1}")
-    samples = {name: _fa_samples(params0, ncfg, s) for name, s in splits.items()}
+    samples = {}
+    with progress.bar(len(splits), "pi0 on the test sequences", "seq") as bar:
+        for name, s in splits.items():
+            samples[name] = _fa_samples(params0, ncfg, s)
+            bar.update(1)
     obs0 = jax.tree_util.tree_map(lambda x: x[0], next(iter(samples.values()))["obs"])
     results = {"task": TASK, "num_actions": size * size, "max_trials": task.MAX_TRIALS,
                "map_size": size, "k": {}}
     base = jax.random.PRNGKey(args.seed)
+    bar = progress.bar(len(ks) * len(samples), "evaluating (k, sequence)", "seq")
+    printed = []
     for k in ks:
         key = jax.random.fold_in(base, k)  # results for one k do not depend on the other ks
         spec = task.episode_spec(k, size)
@@ -421,6 +428,7 @@ def evaluate(args: argparse.Namespace) -> None:
         names = [n for n in ORDER if n in methods]
         per_seq = {}
         for name, s in samples.items():
+            bar.set_postfix_str(f"k={k} {name}")
             key, k_roll, k_boot = jax.random.split(key, 3)
             t0 = time.time()
             rollouts = evaluation.run_methods(spec, methods, s, k_roll)
@@ -431,14 +439,16 @@ def evaluate(args: argparse.Namespace) -> None:
                 "pi0": heat_map_stats(np.asarray(s["obs"]["prior"]), splits[name]["poses"],
                                       size, k),
                 "eval_seconds": round(time.time() - t0, 2)}
+            bar.update(1)
         avg = _average(per_seq, names)
         results["k"][str(k)] = {"sequences": per_seq, "average": {"methods": avg}}
-        print(format_localization_table(k, per_seq, avg, names))
-        print("pi0 heat maps: " + "; ".join(
+        printed.append(format_localization_table(k, per_seq, avg, names) + "\n" +
+                       "pi0 heat maps: " + "; ".join(
             f"{n} top-1-within-k {v['pi0']['top1_within_k']:.3f}, mass outside top-1 box "
             f"{v['pi0']['mass_outside_top1_box']:.3f}, 2nd mode >= peak/2 "
-            f"{v['pi0']['second_mode_ge_half_peak']:.3f}" for n, v in per_seq.items()))
-        print()
+            f"{v['pi0']['second_mode_ge_half_peak']:.3f}" for n, v in per_seq.items()) + "\n")
+    bar.close()
+    print("\n".join(printed))
     results["manifest"] = artifacts.make_manifest(
         TASK, args.seed, {"eval_seeds": args.eval_seeds, "k": ks}, started,
         checkpoints=str(ckpt), dsom=args.dsom, dsom_files=infos or None, trained_with={

@@ -244,5 +244,8 @@ def evaluate(args: argparse.Namespace) -> None:
     if args.case is not None:  # range and --plot checked before any work (check_evaluate_args)
         from tasks.reorientation import plots
 
-        path = plots.plot_case(Path(args.plot), args.case, samples, fa, test)
+        import json
+
+        names = json.loads((Path(args.tables) / "manifest.json").read_text()).get("object_names")
+        path = plots.plot_case(Path(args.plot), args.case, samples, fa, test, names)
         print(f"wrote {path}")

@@ -46,8 +46,13 @@ def normalized(scores: np.ndarray, tried: np.ndarray) -> np.ndarray:
     return z / max(z.sum(), 1e-12)
 
 
-def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict) -> Path:
-    """Write FOLDER/reorientation_case_<case>.png and return its path."""
+def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict,
+              object_names: list[str] | None = None) -> Path:
+    """Write FOLDER/reorientation_case_<case>.png and return its path.
+
+    Top: which of the 25 candidates pass the planning check (and their plan cost). Below, for
+    SP, FMP-1 and FMP-2, one row per trial taken: the policy's normalized scores over the
+    candidates it has not tried yet, its pick marked (X failed, o passed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,30 +60,74 @@ def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict) -> 
 
     trace = case_trace(samples, case, fa)
     passing = np.asarray(samples["assess"]["passed"][case])
-    t_max = task.MAX_TRIALS
-    fig, axes = plt.subplots(3, t_max, figsize=(3.2 * t_max, 7.5), sharey=True)
-    for row, (name, tr) in enumerate(trace.items()):
-        seq = [int(a) for a in tr["actions"] if a >= 0]
-        for t in range(t_max):
-            ax = axes[row, t]
-            if t >= len(seq):
-                ax.axis("off")
-                continue
-            p = normalized(tr["scores"][t], tr["tried"][t])
-            colours = np.where(passing, "tab:green", "tab:gray")
-            ax.bar(np.arange(25), p, color=colours)
-            a = seq[t]
-            ax.bar([a], [p[a]], color="none", edgecolor="red", linewidth=2)
-            ok = bool(tr["passed"][t])
-            ax.set_title(f"{name} trial {t + 1}: pick {a} {'PASS' if ok else 'fail'}",
-                         fontsize=9, color="green" if ok else "black")
-            ax.set_xticks(range(0, 25, 4))
-        axes[row, 0].set_ylabel(f"{name}\n" + " -> ".join(map(str, seq)))
-    fig.suptitle(f"test case {case} (object {int(table['object_id'][case])}): passing "
-                 f"candidates {np.flatnonzero(passing).tolist()} (green); red outline = choice")
-    fig.tight_layout()
+    cost = np.asarray(table["cost"][case])
+    taken = {n: int((tr["actions"] >= 0).sum()) for n, tr in trace.items()}
+    heights = [0.9] + [taken[n] + 0.2 for n in trace]
+    fig = plt.figure(figsize=(11, 1.6 + 0.62 * sum(heights)))
+    gs = fig.add_gridspec(len(heights), 2, height_ratios=heights, width_ratios=[1, 0.025],
+                          hspace=0.55, wspace=0.03, left=0.1, right=0.9, top=0.86, bottom=0.16)
+    strip = fig.add_subplot(gs[0, 0])
+    from matplotlib.colors import ListedColormap
+
+    strip.imshow(passing[None].astype(float), cmap=ListedColormap(["#e6a1a1", "#5cb85c"]),
+                 vmin=0, vmax=1, aspect="auto")
+    for j in np.flatnonzero(passing):
+        strip.text(j, 0, f"{cost[j]:.1f}", ha="center", va="center", fontsize=8)
+    strip.set_yticks([0], ["passes?"], fontsize=10)
+    strip.set_xticks(range(25), [])
+    strip.set_title("green = the candidate passes the planning check (number: plan length in "
+                    "rad of joint motion); red = it fails", fontsize=10)
+    cmap = plt.get_cmap("viridis").copy()
+    cmap.set_bad("#bdbdbd")
+    img = None
+    for row, (name, tr) in enumerate(trace.items(), start=1):
+        ax = fig.add_subplot(gs[row, 0])
+        n = taken[name]
+        probs = np.stack([np.where(tr["tried"][t], np.nan, normalized(tr["scores"][t],
+                                                                       tr["tried"][t]))
+                          for t in range(n)])
+        img = ax.imshow(probs, cmap=cmap, vmin=0.0, vmax=max(0.3, np.nanmax(probs)),
+                        aspect="auto")
+        for t in range(n):
+            a, ok = int(tr["actions"][t]), bool(tr["passed"][t])
+            ax.plot(a, t, "o" if ok else "X", ms=11, mec="black", mew=1.0,
+                    color="lime" if ok else "red")
+        seq = " -> ".join(str(int(a)) for a in tr["actions"][:n])
+        result = (f"passes at trial {n}" if bool(tr["passed"][:n].any())
+                  else f"fails all {n} trials")
+        ax.set_title(f"{name}: picks {seq}, {result}", fontsize=11, loc="left")
+        ax.set_yticks(range(n), [f"trial {t + 1}" for t in range(n)], fontsize=9)
+        ax.set_xticks(range(25), [str(j) if row == len(trace) else "" for j in range(25)],
+                      fontsize=9)
+        for x in range(5, 25, 5):
+            ax.axvline(x - 0.5, color="white", lw=0.8)
+    ax.set_xlabel("candidate intermediate pose j  (spot j // 5 on the table, pose/yaw "
+                  "combination j % 5)", fontsize=10)
+    cax = fig.add_subplot(gs[1:, 1])
+    bar = fig.colorbar(img, cax=cax)
+    bar.set_label("policy's preference: softmax(score / 0.1)\nover untried candidates "
+                  "(grey = already tried)", fontsize=9)
+    from matplotlib.lines import Line2D
+
+    fig.legend(handles=[Line2D([], [], marker="X", ls="", color="red", mec="black", ms=9,
+                               label="pick that failed"),
+                        Line2D([], [], marker="o", ls="", color="lime", mec="black", ms=9,
+                               label="pick that passed")],
+               loc="lower right", fontsize=9, ncol=2, bbox_to_anchor=(0.99, 0.0))
+    oid = int(table["object_id"][case])
+    obj = (object_names[oid].replace("_", " ") if object_names and oid < len(object_names)
+           else f"object {oid}")
+    fig.suptitle(f"Object reorientation, test case {case}: the {obj} "
+                 f"({int(passing.sum())} of 25 candidates pass)", fontsize=13, x=0.1,
+                 ha="left", y=0.985)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"reorientation_case_{case}.png"
-    fig.savefig(path, dpi=90)
+    import io
+
+    from fapl_jax.artifacts import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
     return path
