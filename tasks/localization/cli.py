@@ -152,6 +152,9 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
                             f"{args.checkpoints}; trained: {','.join(map(str, trained))} "
                             "(or --k all)")
     cli_checks.together(args, "--case", "--plot")
+    if manifest["config"].get("dsom") and not args.dsom:
+        raise UserError(f"--checkpoints {args.checkpoints} was trained on DSOM folders and has "
+                        "no generated test sequences: evaluate with --dsom DIR")
     cli_checks.case_index(args.case, _num_test_samples(args, manifest), "the test sequences")
 
 
