@@ -7,6 +7,7 @@ leaves the file tree exactly as it was.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import tempfile
@@ -63,6 +64,15 @@ def output_dir(flag: str, value: str | os.PathLike, force: bool = False) -> Path
     if _inside(path, SHIPPED) and not force:
         raise UserError(f"{flag} {value}: is inside the shipped data/ folder; write to runs/... "
                         "instead, or pass --force to replace shipped artifacts")
+    return path
+
+
+def output_file(flag: str, value: str | os.PathLike, force: bool = False) -> Path:
+    """A file to write: not an existing folder, its folder writable (see ``output_dir``)."""
+    path = Path(value)
+    if path.is_dir():
+        raise UserError(f"{flag} {value}: is a folder; pass a file path")
+    output_dir(flag, path.parent if str(path.parent) else ".", force)
     return path
 
 
@@ -142,3 +152,13 @@ def together(args, *flags: str) -> None:
     given = [getattr(args, f.lstrip("-").replace("-", "_")) is not None for f in flags]
     if any(given) and not all(given):
         raise UserError(f"{' and '.join(flags)} go together: pass all of them or none")
+
+
+def show_defaults(parser: argparse.ArgumentParser) -> None:
+    """Append each flag's default to its help (also flags without help; not None/False)."""
+    for action in parser._actions:
+        d = action.default
+        if not action.option_strings or d is None or d is False or d is argparse.SUPPRESS:
+            continue
+        if "default" not in (action.help or ""):
+            action.help = ((action.help or "") + " (default: %(default)s)").strip()

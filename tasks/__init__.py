@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from fapl_jax.cli_checks import show_defaults
 from fapl_jax.errors import UserError
 
 TASKS = {
@@ -27,16 +28,6 @@ def _task_usages(kind: str) -> str:
     script = "train.py" if kind == "train" else "evaluate.py"
     return "task flags (with defaults): " + "; ".join(
         f"python {script} --task {name} --help" for name in sorted(TASKS))
-
-
-def _show_defaults(parser: argparse.ArgumentParser) -> None:
-    """Append every flag's default to its help (flags without help included; not None/False)."""
-    for action in parser._actions:
-        d = action.default
-        if not action.option_strings or d is None or d is False or d is argparse.SUPPRESS:
-            continue
-        if "%(default)" not in (action.help or ""):
-            action.help = ((action.help or "") + " (default: %(default)s)").strip()
 
 
 def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.ArgumentParser:
@@ -103,7 +94,7 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
                 parser.add_argument("--seeds", type=int, default=3,
                                     help="training seeds, vmapped together")
             getattr(cli, f"add_{kind}_args")(parser)
-        _show_defaults(parser)
+        show_defaults(parser)
         args = parser.parse_args(argv)
         _check(kind, cli, args)
         if kind == "train":

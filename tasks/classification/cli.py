@@ -26,9 +26,12 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/classification", help="checkpoint folder to write")
     p.add_argument("--train-logits", help=".npz with logits [N, C], labels [N] for DQN training")
     p.add_argument("--test-logits", help=".npz with logits [N, C], labels [N] (checked, noted)")
-    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
-    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate)
-    p.add_argument("--pi0-epochs", type=int, default=pi0.Pi0Config().epochs)
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates,
+                   help="DQN updates per training seed")
+    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate,
+                   help="DQN learning rate (Adam)")
+    p.add_argument("--pi0-epochs", type=int, default=pi0.Pi0Config().epochs,
+                   help="pi0 training epochs")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
 
 

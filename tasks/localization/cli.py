@@ -78,8 +78,10 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="default", choices=presets.PRESETS,
                    help="default: 128x128 maps; tiny: 32x32 smoke run")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated data")
-    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
-    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate)
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates,
+                   help="DQN updates per training seed")
+    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate,
+                   help="DQN learning rate (Adam)")
     p.add_argument("--pi0-epochs", type=int, help="behaviour-cloning epochs (preset's default)")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--dsom-train", help="train on a DSOM (AdaM_MCL) folder instead of the "

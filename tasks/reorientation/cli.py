@@ -28,8 +28,10 @@ QFS = {"fmp1": task.fmp1, "fmp2": task.fmp2}
 def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/reorientation", help="checkpoint folder to write")
     p.add_argument("--tables", default=str(learning.TABLES), help="folder with train/test.npz")
-    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates)
-    p.add_argument("--pi0-epochs", type=int, default=task.Pi0Config().epochs)
+    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates,
+                   help="DQN updates per training seed")
+    p.add_argument("--pi0-epochs", type=int, default=task.Pi0Config().epochs,
+                   help="pi0 training epochs")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--max-train-samples", type=int, default=0, help="use the first N (0 = all)")
 

@@ -60,6 +60,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-merge", action="store_true", help="only write shards")
     p.add_argument("--merge-partial", action="store_true", help="merge the shards that exist, even if some are missing")
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (for tests)")
+    from fapl_jax.cli_checks import show_defaults
+
+    show_defaults(p)
     a = p.parse_args(argv)
     if a.num_samples is None:
         a.num_samples = DEFAULT_SIZES[a.split]

@@ -29,9 +29,12 @@ SHORT = fz.REASON_NAMES
 
 def describe(t: dict, i: int, names: list[str]) -> str:
     """Text table of sample row ``i``."""
+    def at(W):  # position in metres, 3 decimals (float32 tolist() would print 17 digits)
+        return "(" + ", ".join(f"{float(v):.3f}" for v in W[:3, 3]) + ") m"
+
     lines = [f"sample index {int(t['index'][i])}: object {names[int(t['object_id'][i])]!r}, "
-             f"initial pose {int(t['initial_pose_idx'][i])} at {np.round(t['initial_pose'][i][:3, 3], 3).tolist()}, "
-             f"target pose {int(t['target_pose_idx'][i])} at {np.round(t['target_pose'][i][:3, 3], 3).tolist()}, "
+             f"initial pose {int(t['initial_pose_idx'][i])} at {at(t['initial_pose'][i])}, "
+             f"target pose {int(t['target_pose_idx'][i])} at {at(t['target_pose'][i])}, "
              f"direct: {'passed' if t['direct_passed'][i] else 'failed (' + SHORT[int(t['direct_reason'][i])] + ')'}",
              " j spot pose  yaw(deg) outcome          cost(rad)  g1   g2"]
     for j in range(t["passed"].shape[1]):
@@ -102,7 +105,6 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
     passed = t["passed"][i]
     if cand is None and passed.any():
         cand = int(np.argmin(np.where(passed, t["cost"][i], np.inf)))
-    fig = plt.figure(figsize=(16, 9))
     grasps = []
     caption = ""
     if cand is not None and passed[cand]:
@@ -116,15 +118,24 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
             if q is not None:
                 grasps.append((W, q, col, name))
         caption = f"candidate {cand} (cost {t['cost'][i, cand]:.1f} rad): g1={g1}, g2={g2}"
-    for view, (elev, azim) in enumerate(((30, 25), (80, 0))):
-        ax = fig.add_subplot(2, 2, view + 1, projection="3d")
+    rows = 2 if grasps else 1  # no empty lower half when no candidate passes
+    fig = plt.figure(figsize=(16, 4.8 * rows + 0.8))
+    for view, (elev, azim, title) in enumerate(((30, 25, "side view"), (80, 0, "top view"))):
+        ax = fig.add_subplot(rows, 2, view + 1, projection="3d")
         _scene(ax, t, i, od, passed)
         for _, q, col, _ in grasps:
             _draw_arm(ax, q[1], col)
         ax.set_xlim(-0.95, 0.25), ax.set_ylim(-0.7, 0.7), ax.set_zlim(0, 0.9)
         ax.set_box_aspect((1.2, 1.4, 0.9))
         ax.view_init(elev=elev, azim=azim)
-        ax.set_xlabel("x"), ax.set_ylabel("y"), ax.set_zlabel("z")
+        ax.set_xlabel("x (m)", fontsize=10), ax.set_ylabel("y (m)", fontsize=10)
+        if elev < 60:
+            ax.set_zticks([0.0, 0.3, 0.6, 0.9])
+            ax.set_zlabel("z (m)", fontsize=10)
+        else:  # seen from above the z axis is edge-on: its labels would overprint
+            ax.set_zticks([])
+        ax.tick_params(labelsize=8)
+        ax.set_title(title, fontsize=11)
     for k, (W, q, col, name) in enumerate(grasps):
         ax = fig.add_subplot(2, 4, 5 + k, projection="3d")
         _draw_mesh(ax, od.model.mesh, W, "royalblue" if "initial" in name else
@@ -134,9 +145,13 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
         ax.set_xlim(c[0] - 0.15, c[0] + 0.15), ax.set_ylim(c[1] - 0.15, c[1] + 0.15), ax.set_zlim(0, 0.3)
         ax.set_box_aspect((1, 1, 1))
         ax.view_init(elev=20, azim=30 + 90 * k)
-        ax.set_title(name, fontsize=9)
+        ax.set_title(f"{name} (close-up)", fontsize=10)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("x (m)", fontsize=8), ax.set_ylabel("y (m)", fontsize=8)
+        ax.set_zlabel("z (m)", fontsize=8)
     fig.suptitle(f"sample {int(t['index'][i])} ({od.model.name}): blue initial, green target, "
-                 f"orange passed candidates, grey failed\n{caption}", fontsize=10)
+                 f"orange passed candidates, grey failed\n{caption or 'no candidate passes: no arm drawn'}",
+                 fontsize=12)
     fig.tight_layout()
     from .tables import atomic_write_bytes
     atomic_write_bytes(png, lambda f: fig.savefig(f, format="png", dpi=80))
@@ -150,12 +165,25 @@ def main(argv=None) -> int:
     p.add_argument("--tables", default="data/reorientation/tables", help="folder with <split>.npz + manifest.json")
     p.add_argument("--file", default=None, help="a table or shard .npz to read instead of --tables/--split")
     p.add_argument("--sample", type=int, default=None, help="row of the table (default: random, from --seed)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--candidate", type=int, default=None)
-    p.add_argument("--png", default=None)
-    p.add_argument("--objects", default=None)
+    p.add_argument("--seed", type=int, default=0, help="picks the random --sample")
+    p.add_argument("--candidate", type=int, default=None,
+                   help="candidate 0..24 whose grasps are drawn (default: the cheapest passing one)")
+    p.add_argument("--png", default=None, help="write a picture of the scene to this .png file")
+    p.add_argument("--objects", default=None,
+                   help="folder of .obj/.stl meshes the table was made with (default: the 21 built-in)")
+    from fapl_jax.cli_checks import show_defaults
+
+    show_defaults(p)
     a = p.parse_args(argv)
     try:
+        if a.png:
+            from fapl_jax import cli_checks
+            from fapl_jax.errors import UserError
+
+            try:
+                cli_checks.output_file("--png", a.png)
+            except UserError as e:
+                raise ValueError(str(e)) from None
         t = load_table(a.file) if a.file else load_split(a.split, a.tables)[0]
         objects = get_objects(a.objects)
     except (TableError, FileNotFoundError, ValueError) as e:
