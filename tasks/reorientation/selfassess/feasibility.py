@@ -42,9 +42,11 @@ MAX_JUMP = 1.2                   # max joint change (rad) between pre-grasp / gr
 MAX_G1, MAX_G2 = 3, 3            # grasps tried per side before a candidate fails with NO_PLAN
 MAX_DRAWS = 200                  # draws of (object, placements) before a sample gives up
 
-PASSED, NO_COMMON_GRASP, NO_IK, COLLISION, NO_PLAN, PLACEMENT = range(6)
+CERT_RESOLUTION = 0.005          # max joint step (rad) of the dense re-check of a passing plan
+
+PASSED, NO_COMMON_GRASP, NO_IK, COLLISION, NO_PLAN, PLACEMENT, UNCERTIFIED = range(7)
 REASON_NAMES = {PASSED: "passed", NO_COMMON_GRASP: "no_common_grasp", NO_IK: "no_ik", COLLISION: "collision",
-                NO_PLAN: "no_plan", PLACEMENT: "placement"}
+                NO_PLAN: "no_plan", PLACEMENT: "placement", UNCERTIFIED: "uncertified"}
 REASONS = {
     PASSED: "passed",
     NO_COMMON_GRASP: "no grasp is usable (approach not from below, gripper clear of the table) at both placements",
@@ -52,6 +54,8 @@ REASONS = {
     COLLISION: "IK exists, but every branch collides at a pre-grasp/grasp/lift or on the approach/lift",
     NO_PLAN: "key configurations are fine, but the planner found no collision-free motion within its budget",
     PLACEMENT: "the placement itself collides with an obstacle",
+    UNCERTIFIED: "a plan was found, but for every grasp pair tried a motion failed the dense re-check "
+                 "(0.005 rad, certification margins)",
 }
 
 
@@ -60,7 +64,8 @@ class ObjectData:
     """Everything per object that does not depend on a sample (built once per process)."""
 
     model: ObjectModel
-    checker: wc.MeshChecker
+    checker: wc.MeshChecker      # planner margins
+    cert_checker: wc.MeshChecker  # certification margins
     S: np.ndarray                # [P, 4, 4] stable poses
     prob: np.ndarray             # [P]
     G: np.ndarray                # [Gn, 4, 4] grasps (TCP in object frame)
@@ -94,11 +99,12 @@ def object_data(model: ObjectModel) -> ObjectData:
     """Build (or fetch from the per-process cache) the `ObjectData` of a model."""
     key = object_set_hash([model])
     if key not in _CACHE:
-        checker = wc.MeshChecker.build(model.mesh)
+        checker = wc.MeshChecker.build(model.mesh, wc.PLAN)
         S, prob = stable_poses(model.mesh)
-        G = _grasps_cached(model, checker)
+        # grasps as the plans file stores them (float32), so certification sees exactly them
+        G = _grasps_cached(model, checker).astype(np.float32).astype(np.float64)
         pose_ok = np.stack([pose_grasp_ok(s, G) for s in S])
-        _CACHE[key] = ObjectData(model, checker, S, prob, G, pose_ok)
+        _CACHE[key] = ObjectData(model, checker, wc.MeshChecker.build(model.mesh, wc.CERT), S, prob, G, pose_ok)
     return _CACHE[key]
 
 
@@ -106,7 +112,7 @@ def placement(S: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
     """World pose ``[4, 4]`` of an object at stable pose ``S`` placed at (x, y) with ``yaw``."""
     c, s = np.cos(yaw), np.sin(yaw)
     T = np.array([[c, -s, 0, x], [s, c, 0, y], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
-    return T @ S
+    return (T @ S).astype(np.float32).astype(np.float64)          # as the table stores it
 
 
 # ------------------------------------------------------------------ key configurations per (placement, grasp)
@@ -170,61 +176,46 @@ def key_configs(od: ObjectData, W: np.ndarray, pose: int, need: np.ndarray | Non
 
 
 def _key_config_hits(q3: np.ndarray) -> np.ndarray:
-    """NumPy checks of branches ``q3 [B, 3, 6]``: pre-grasp and lift against everything, the grasp
-    configuration with the gripper exempt from the table (its table clearance is exact, per pose)."""
+    """Planner-margin checks of branches ``q3 [B, 3, 6]`` (pre-grasp, grasp, lift) against the
+    table, the obstacles and the arm itself ``[B]``."""
     n = len(q3)
-    hit = wc.robot_env_collision(np.concatenate([q3[:, 0], q3[:, 2]]))
-    return hit[:n] | hit[n:] | _grasp_config_hits(q3[:, 1])
+    hit = wc.robot_env_collision(q3.reshape(-1, 6), margins=wc.PLAN)
+    return hit.reshape(n, 3).any(axis=1)
 
 
-def _grasp_config_hits(q: np.ndarray) -> np.ndarray:
-    """Grasp configurations: arm + gripper vs obstacles, arm (not gripper) vs table and itself ``[B]``."""
-    c = wc.robot_spheres(q)
-    hit = wc.spheres_vs_boxes(c, wc.SPHERE_RADII, wc.ENV_BOXES[1:])
-    arm = c[:, : wc.NUM_ARM_SPHERES]
-    hit |= wc.spheres_vs_boxes(arm, wc.SPHERE_RADII[: wc.NUM_ARM_SPHERES], wc.ENV_BOXES[:1])
-    return hit | wc.robot_env_collision(q, boxes=wc.ENV_BOXES[:0])
-
-
-def _validity(mesh_hits):
-    """A batched validity ``q [B, 6] -> [B]``: the NumPy sphere checks, then ``mesh_hits(q, F, c)``
-    (FCL, with FK frames ``F`` and sphere centres ``c``) on the states that passed them."""
+def _validity(mesh_hits, margins: wc.Margins = wc.PLAN):
+    """A batched validity ``q [B, 6] -> [B]``: the exact NumPy robot checks, then ``mesh_hits(q, F)``
+    (FCL, with FK frames ``F``) on the states that passed them."""
     def valid(q: np.ndarray) -> np.ndarray:
         F = fk_frames(q)
-        c = wc.robot_spheres(q, F)
-        ok = ~wc.robot_env_collision(q, F, centres=c)
+        ok = ~wc.robot_env_collision(q, F, margins)
         if ok.any():
             idx = np.flatnonzero(ok)
-            ok[idx] = ~mesh_hits(q[idx], F[idx], c[idx])
+            ok[idx] = ~mesh_hits(q[idx], F[idx])
         return ok
     return valid
 
 
-def _free_valid(od: ObjectData, W: np.ndarray):
+def _free_valid(od: ObjectData, W: np.ndarray, checker=None):
     """Validity of free motions (gripper empty) with the object resting at ``W``."""
-    return _validity(lambda q, F, c: od.checker.arm_hits_object(q, W, gripper=True, frames=F, centres=c))
+    ch = checker or od.checker
+    return _validity(lambda q, F: ch.arm_hits_object(q, W, gripper=True, frames=F), ch.margins)
 
 
-def _carry_valid(od: ObjectData, g: int, table: bool = True):
-    """Validity of motions carrying the object by grasp ``g``."""
-    return _validity(lambda q, F, c: od.checker.carried_hits(q, od.G[g], frames=F, table=table, centres=c))
+def _carry_valid(od: ObjectData, g: int, table: float | None = 0.002, checker=None):
+    """Validity of motions carrying the object by grasp ``g`` (``table``: its least height, None = unchecked)."""
+    ch = checker or od.checker
+    return _validity(lambda q, F: ch.carried_hits(q, od.G[g], frames=F, table=table), ch.margins)
 
 
 def _approach_ok(od: ObjectData, W: np.ndarray, g: int, qg: np.ndarray) -> bool:
-    """FCL checks of one branch ``qg [3, 6]``: arm vs resting object at pre-grasp and on the approach,
-    the gripper vs object at the pre-grasp, the carried object at the lift and on the lift."""
-    appr = interpolate(qg[0], qg[1])
-    if _grasp_config_hits(appr).any():
+    """Planner-margin checks of one branch ``qg [3, 6]``: pre-grasp -> grasp with the object resting
+    at ``W`` (arm and gripper vs it), grasp -> lift carrying it (it may touch the table as it leaves)."""
+    if not np.all(_free_valid(od, W)(interpolate(qg[0], qg[1]))):
         return False
-    if od.checker.arm_hits_object(appr[:1], W, gripper=True).any():
-        return False
-    if od.checker.arm_hits_object(appr[1:], W, gripper=False).any():
-        return False
-    lift = interpolate(qg[1], qg[2])[1:]
-    if _grasp_config_hits(lift).any():
-        return False
-    return not od.checker.carried_hits(lift[-1:], od.G[g], table=True).any() and \
-        not od.checker.carried_hits(lift, od.G[g], table=False).any()
+    lift = interpolate(qg[1], qg[2])
+    ok = _carry_valid(od, g, table=-wc.LIFT_TABLE_TOL)(lift)
+    return bool(np.all(ok) and np.all(_carry_valid(od, g)(lift[-1:])))
 
 
 def resolve(od: ObjectData, kc: KeyConfigs, W: np.ndarray, g: int) -> bool:
@@ -274,6 +265,8 @@ class Sample:
     stats: PlanStats
     seconds: float               # CPU seconds of the job
     index: int = -1
+    plans: list = None           # [(candidate j, [NUM_SEGMENTS] waypoint arrays [K, 6] float32)] of passing candidates
+    grasp_poses: np.ndarray = None   # [25, 2, 4, 4] float32 TCP-in-object poses of grasp1/grasp2 (junk where -1)
 
 
 class _Job:
@@ -285,6 +278,7 @@ class _Job:
         self.nquery = 0
         self.kc: dict = {}
         self.motions: dict = {}
+        self.cert: dict = {}
         self.init_pose = self.target_pose = -1
 
     def keys(self, name, W, pose) -> KeyConfigs:
@@ -297,14 +291,20 @@ class _Job:
             self.kc[name] = key_configs(self.od, W, pose, need)
         return self.kc[name]
 
-    def motion(self, key, valid, q0, q1) -> float:
-        """Planned length (inf if no plan) of a cached motion ``key``."""
+    def motion(self, key, valid, q0, q1) -> np.ndarray | None:
+        """Planned path ``[K, 6]`` (None if no plan) of a cached motion ``key``."""
         if key not in self.motions:
             self.nquery += 1
             qseed = zlib.crc32(np.array([self.base_seed, self.nquery], np.int64).tobytes())
-            path = plan(valid, q0, q1, qseed, self.cfg, self.stats)
-            self.motions[key] = np.inf if path is None else path_length(path)
+            self.motions[key] = plan(valid, q0, q1, qseed, self.cfg, self.stats)
         return self.motions[key]
+
+    def certified(self, key, path: np.ndarray, kind: str, ctx) -> bool:
+        """Dense CERT-margin check of one motion (cached by ``key``); see `certify_motion`."""
+        if key not in self.cert:
+            self.cert[key] = certify_motion(self.od, path, kind, ctx)
+            self.stats.extra.setdefault("cert_fail", []).append(int(not self.cert[key]))
+        return self.cert[key]
 
 
 def _usable(job: _Job, a: tuple, b: tuple) -> tuple[np.ndarray, int]:
@@ -338,59 +338,105 @@ def _usable(job: _Job, a: tuple, b: tuple) -> tuple[np.ndarray, int]:
     return good[np.argsort(d, kind="stable")], PASSED
 
 
-def _pick_place(job: _Job, src: tuple, dst: tuple, g: int, start_key, start_q) -> float:
-    """Length of start -> pre(src) -> grasp -> lift -> carry -> lift(dst) -> place at dst with grasp ``g``."""
+# Segments of a reorientation plan, in order: (kind, context). Context = which resting placement
+# (free / approach: the object rests there) or which grasp holds the object (lift / carry).
+SEGMENTS = (
+    ("free", "init"), ("approach", "init"), ("lift", 1), ("carry", 1), ("lift", 1),
+    ("approach", "cand"), ("free", "cand"), ("approach", "cand"), ("lift", 2), ("carry", 2), ("lift", 2),
+)
+NUM_SEGMENTS = len(SEGMENTS)
+
+
+def certify_motion(od: ObjectData, path: np.ndarray, kind: str, ctx) -> bool:
+    """Re-check a motion ``path [K, 6]`` (straight joint edges between waypoints) at
+    `CERT_RESOLUTION` with the `workcell.CERT` margins: free / approach with the object resting
+    at ``ctx`` (a pose ``[4, 4]``), lift / carry holding it by grasp index ``ctx``."""
+    q = dense(path, CERT_RESOLUTION)
+    ch = od.cert_checker
+    if kind in ("free", "approach"):
+        return bool(np.all(_free_valid(od, ctx, ch)(q)))
+    table = -wc.LIFT_TABLE_TOL if kind == "lift" else wc.CERT.table
+    return bool(np.all(_carry_valid(od, ctx, table, ch)(q)))
+
+
+def dense(path: np.ndarray, resolution: float) -> np.ndarray:
+    """All states ``[n, 6]`` of a waypoint path ``[K, 6]``, no joint stepping more than ``resolution``."""
+    if len(path) == 1:
+        return path
+    return np.concatenate([interpolate(a, b, resolution)[:-1] for a, b in zip(path[:-1], path[1:])] + [path[-1:]])
+
+
+def _side(job: _Job, src: tuple, dst: tuple, g: int, start_key, start_q) -> list | None:
+    """Paths of start -> pre(src) -> grasp -> lift -> carry -> lift(dst) -> grasp(dst) with grasp ``g``
+    as ``[(key, path)]`` (5 motions), or None if a free motion has no plan."""
     od = job.od
     ks, kd = job.keys(*src), job.keys(*dst)
-    a = job.motion((start_key, ("pre", src[0], g)), _free_valid(od, src[1]), start_q, ks.q[g, 0])
-    if not np.isfinite(a):
-        return np.inf
-    c = job.motion((("lift", src[0], g), ("lift", dst[0], g)), _carry_valid(od, g), ks.q[g, 2], kd.q[g, 2])
-    return a + c + _segments_length(ks.q[g]) + float(np.linalg.norm(kd.q[g, 2] - kd.q[g, 1]))
+    key_a = (start_key, ("pre", src[0], g))
+    a = job.motion(key_a, _free_valid(od, src[1]), start_q, ks.q[g, 0])
+    if a is None:
+        return None
+    key_c = (("lift", src[0], g), ("lift", dst[0], g))
+    c = job.motion(key_c, _carry_valid(od, g), ks.q[g, 2], kd.q[g, 2])
+    if c is None:
+        return None
+    return [(key_a, a), (("appr", src[0], g), ks.q[g, :2]), (("up", src[0], g), ks.q[g, 1:]),
+            (key_c, c), (("down", dst[0], g), kd.q[g, [2, 1]])]
 
 
 def direct(job: _Job, init: tuple, tgt: tuple) -> tuple[bool, int]:
-    """Whether the direct pick-and-place initial -> target passes, and the failure reason."""
+    """Whether the direct pick-and-place initial -> target plans (not certified: a direct move
+    that plans rejects the draw either way), and the failure reason."""
     good, reason = _usable(job, init, tgt)
     if not len(good):
         return False, reason
     for g in good[:MAX_G1]:
-        if np.isfinite(_pick_place(job, init, tgt, g, "home", wc.HOME)):
+        if _side(job, init, tgt, g, "home", wc.HOME) is not None:
             return True, PASSED
     return False, NO_PLAN
 
 
-def candidate(job: _Job, init: tuple, cand: tuple, tgt: tuple) -> tuple[float, int, int, int]:
-    """(cost, reason, g1, g2) of one reorientation candidate."""
+def _round32(path: np.ndarray) -> np.ndarray:
+    """Waypoints as stored in the plans file (float32), back in float64: certification sees exactly them."""
+    return np.asarray(path, np.float32).astype(np.float64)
+
+
+def candidate(job: _Job, init: tuple, cand: tuple, tgt: tuple) -> tuple[float, int, int, int, list | None]:
+    """(cost, reason, g1, g2, plan) of one reorientation candidate; the plan (the `SEGMENTS`
+    waypoint arrays, float32) has passed `certify_motion` motion by motion."""
     od = job.od
     if wc.object_env_collision(od.checker.vertices, cand[1], od.checker):
-        return np.inf, PLACEMENT, -1, -1
+        return np.inf, PLACEMENT, -1, -1, None
     g1s, r1 = _usable(job, init, cand)
     g2s, r2 = (_usable(job, cand, tgt) if len(g1s) else (np.zeros(0, int), PASSED))
     if not len(g1s) or not len(g2s):
-        return np.inf, (r1 if not len(g1s) else r2), -1, -1
-    kc = job.keys(*cand)
+        return np.inf, (r1 if not len(g1s) else r2), -1, -1, None
+    kc, kt = job.keys(*cand), job.keys(*tgt)
+    uncertified = False
     for g1 in g1s[:MAX_G1]:
-        first = _pick_place(job, init, cand, g1, "home", wc.HOME)
-        if not np.isfinite(first):
+        first = _side(job, init, cand, g1, "home", wc.HOME)
+        if first is None:
             continue
-        down = float(np.linalg.norm(kc.q[g1, 1] - kc.q[g1, 0]))          # release: grasp -> pre-grasp
         for g2 in g2s[:MAX_G2]:
-            if g2 == g1:
-                regrasp = 0.0
-            else:
-                regrasp = job.motion((("pre", cand[0], g1), ("pre", cand[0], g2)),
-                                     _free_valid(od, cand[1]), kc.q[g1, 0], kc.q[g2, 0])
-            if not np.isfinite(regrasp):
+            key_r = (("pre", cand[0], g1), ("pre", cand[0], g2))
+            regrasp = kc.q[g1, :1][[0, 0]] if g2 == g1 else job.motion(
+                key_r, _free_valid(od, cand[1]), kc.q[g1, 0], kc.q[g2, 0])
+            if regrasp is None:
                 continue
-            second = job.motion((("lift", cand[0], g2), ("lift", tgt[0], g2)), _carry_valid(od, g2),
-                                kc.q[g2, 2], job.keys(*tgt).q[g2, 2])
-            if np.isfinite(second):
-                kt = job.keys(*tgt)
-                total = (first + down + regrasp + _segments_length(kc.q[g2]) + second
-                         + float(np.linalg.norm(kt.q[g2, 2] - kt.q[g2, 1])))
-                return total, PASSED, int(g1), int(g2)
-    return np.inf, NO_PLAN, -1, -1
+            key_s = (("lift", cand[0], g2), ("lift", tgt[0], g2))
+            second = job.motion(key_s, _carry_valid(od, g2), kc.q[g2, 2], kt.q[g2, 2])
+            if second is None:
+                continue
+            motions = first + [(("appr", cand[0], g1), kc.q[g1, [1, 0]]), (key_r, regrasp),
+                               (("appr", cand[0], g2), kc.q[g2, :2]), (("up", cand[0], g2), kc.q[g2, 1:]),
+                               (key_s, second), (("down", tgt[0], g2), kt.q[g2, [2, 1]])]
+            ctx = {"init": init[1], "cand": cand[1], 1: int(g1), 2: int(g2)}
+            paths = [_round32(p) for _, p in motions]
+            if all(job.certified((key, kind), p, kind, ctx[c])
+                   for (key, _), p, (kind, c) in zip(motions, paths, SEGMENTS)):
+                total = float(sum(path_length(p) for _, p in motions))
+                return total, PASSED, int(g1), int(g2), [p.astype(np.float32) for p in paths]
+            uncertified = True
+    return np.inf, (UNCERTIFIED if uncertified else NO_PLAN), -1, -1, None
 
 
 def candidate_combos(rng: np.random.Generator, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -451,15 +497,19 @@ def run_sample(seed: int, index: int, objects: list[ObjectModel], cfg: PlannerCo
         reason = np.zeros(NUM_CANDIDATES, int)
         grasp = -np.ones((NUM_CANDIDATES, 2), int)
         cands = np.zeros((NUM_CANDIDATES, 4, 4))
+        plans = []
         for j in range(NUM_CANDIDATES):
             s, k = divmod(j, COMBOS_PER_SPOT)
             cands[j] = placement(od.S[poses[k]], *wc.SPOTS[s], yaws[k])
-            c, r, g1, g2 = candidate(job, init, (("cand", j), cands[j], int(poses[k])), tgt)
+            c, r, g1, g2, path = candidate(job, init, (("cand", j), cands[j], int(poses[k])), tgt)
             cost[j], reason[j], grasp[j] = c, r, (g1, g2)
+            if path is not None:
+                plans.append((j, path))
         _add(stats, job.stats)
         return Sample(oid, int(pi), int(pt), Wi, Wt, np.tile(poses, NUM_SPOTS), np.tile(yaws, NUM_SPOTS), cands,
                       reason == PASSED, cost, reason, grasp[:, 0], grasp[:, 1], False, int(dreason), draw,
-                      stats, time.process_time() - t0, index)
+                      stats, time.process_time() - t0, index, plans,
+                      od.G[np.maximum(grasp, 0)].astype(np.float32))
     raise RuntimeError(f"sample {index}: no (object, placements) with an infeasible direct pick-and-place "
                        f"in {MAX_DRAWS} draws; check the workcell layout")
 

@@ -4,7 +4,8 @@ A stable pose ``S [4, 4]`` maps object coordinates to a *rest frame* in which th
 the plane z = 0 with its centre of mass above the origin; a placement on the table is then
 ``Trans(x, y, 0) @ Rz(yaw) @ S``. Round shapes yield one pose per side facet; poses whose
 supporting directions are chained within `GROUP_DEG` are grouped (probabilities summed, the most
-probable member kept) and groups below `MIN_PROB` are dropped.
+probable member kept), groups below `MIN_PROB` are dropped, and so are poses whose centre of mass
+lies less than `MIN_SUPPORT_MARGIN` inside the support polygon (they would tip at a nudge).
 """
 
 from __future__ import annotations
@@ -15,6 +16,22 @@ import trimesh
 GROUP_DEG = 20.0
 MIN_PROB = 0.01
 MAX_POSES = 6
+MIN_SUPPORT_MARGIN = 0.003        # m: the centre of mass must lie this far inside the support polygon
+SUPPORT_TOL = 1e-4                # m: vertices this close to the table support the object
+
+
+def support_margin(mesh: trimesh.Trimesh, S: np.ndarray) -> float:
+    """Distance (m) from the centre of mass's projection to the edge of the support polygon of
+    ``mesh`` at normalised stable pose ``S`` (negative: outside, i.e. it would tip)."""
+    from scipy.spatial import ConvexHull, QhullError
+    v = mesh.vertices @ S[:3, :3].T + S[:3, 3]
+    c = S[:3, :3] @ mesh.center_mass + S[:3, 3]
+    foot = v[v[:, 2] < v[:, 2].min() + SUPPORT_TOL, :2]
+    try:
+        eq = ConvexHull(foot).equations                      # [E, 3]: n . x + b <= 0 inside, |n| = 1
+    except (QhullError, ValueError):
+        return -np.inf                                        # a line or point contact: no area
+    return float(np.min(-(eq[:, :2] @ c[:2] + eq[:, 2])))
 
 
 def _down_dirs(transforms: np.ndarray) -> np.ndarray:
@@ -67,4 +84,8 @@ def stable_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     sel[0] = True
     keep, p = keep[sel][:MAX_POSES], p[sel][:MAX_POSES]
     S = np.stack([_normalise(mesh, T[k]) for k in keep])
+    firm = np.array([support_margin(mesh, s) >= MIN_SUPPORT_MARGIN for s in S])
+    if not firm.any():
+        raise ValueError(f"no stable pose keeps its centre of mass {MIN_SUPPORT_MARGIN} m inside the support polygon")
+    S, p = S[firm], p[firm]
     return S, p / p.sum()

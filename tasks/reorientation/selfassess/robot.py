@@ -1,0 +1,249 @@
+"""The exact collision geometry of the UR5 + gripper, and exact batched NumPy tests on it.
+
+The arm is a chain of capsules placed on the real UR5 link geometry (ur_description), not on the
+DH line: the upper arm runs `SHOULDER_OFFSET` = 0.13585 m along the shoulder axis from the DH
+frame origins, the forearm `SHOULDER_OFFSET + ELBOW_OFFSET` = 0.01615 m (elbow offset -0.1197 m),
+and the joint housings join them (see `LINKS`). The gripper is three boxes (palm + two open
+fingers). All tests here are exact for this geometry (no sphere covers):
+
+- capsule vs capsule: closed-form segment-segment distance;
+- capsule vs box (axis-aligned obstacles, or an oriented gripper box): the squared distance of a
+  segment to a box is piecewise quadratic in the segment parameter, minimised per piece;
+- box vs box (gripper vs obstacles): the separating-axis test (15 axes);
+- anything vs the table top: the half-space z < 0.
+
+``margin`` is the clearance a state must keep: against obstacles every robot body is grown by it
+(capsule radius + m; gripper boxes: half extents + m, which contains the m-neighbourhood of the
+box), and between two robot bodies their distance must be at least m (one of the two is grown). Tests agree with FCL on the same geometry (tests/reorientation).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import D, fk_frames
+
+SHOULDER_OFFSET = 0.13585          # ur_description: shoulder -> upper arm, along the shoulder axis
+ELBOW_OFFSET = -0.1197             # ur_description: upper arm -> forearm, along the elbow axis
+FOREARM_OFFSET = SHOULDER_OFFSET + ELBOW_OFFSET       # 0.01615; wrist 1 then sits at d4 = 0.10915
+
+# (name, frame a, offset along z_a, frame b, offset along z_b, radius): capsule from
+# O_a + off_a * z_a to O_b + off_b * z_b, with O_k, z_k the DH frame origins / z axes (0 = base)
+LINKS = (
+    ("base", 0, 0.0, 0, D[0], 0.075),                            # base + shoulder column
+    ("shoulder", 1, 0.0, 1, SHOULDER_OFFSET, 0.060),             # joint-2 housing
+    ("upper_arm", 1, SHOULDER_OFFSET, 2, SHOULDER_OFFSET, 0.060),
+    ("elbow", 2, SHOULDER_OFFSET, 2, FOREARM_OFFSET, 0.060),     # joint-3 housing
+    ("forearm", 2, FOREARM_OFFSET, 3, FOREARM_OFFSET, 0.050),
+    ("wrist1", 3, FOREARM_OFFSET, 4, 0.0, 0.045),                # O_4 = O_3 + d4 z_3
+    ("wrist2", 4, 0.0, 5, 0.0, 0.045),
+    ("wrist3", 5, 0.0, 6, 0.0, 0.045),                           # -> flange
+)
+LINK_NAMES = tuple(n for n, *_ in LINKS)
+LINK_RADII = np.array([r for *_, r in LINKS])
+NUM_LINKS = len(LINKS)
+_FA = np.array([a for _, a, _, _, _, _ in LINKS])
+_OA = np.array([o for _, _, o, _, _, _ in LINKS])
+_FB = np.array([b for _, _, _, b, _, _ in LINKS])
+_OB = np.array([o for _, _, _, _, o, _ in LINKS])
+
+# gripper, flange frame (z = approach, y = closing): (centre, half extents) of palm and open fingers
+TCP_OFFSET = 0.143
+GRIPPER_OPENING = 0.085
+MAX_GRASP_WIDTH = 0.080
+GRIPPER_BOXES = np.array([
+    [[0.0, 0.0, 0.050], [0.027, 0.060, 0.050]],
+    [[0.0, 0.0485, 0.1275], [0.011, 0.006, 0.0275]],
+    [[0.0, -0.0485, 0.1275], [0.011, 0.006, 0.0275]],
+])
+GRIPPER_NAMES = ("palm", "finger_left", "finger_right")
+
+# Self pairs that can touch (link, link) and (link, gripper box). Adjacent parts share a joint and
+# are exempt; pairs that the geometry keeps apart whatever q are left out (the test
+# `test_self_pairs_complete` samples random q and checks that they never touch):
+#   upper arm vs forearm (0.12 m apart along the parallel axes > 0.11), wrist 2 / wrist 3 vs
+#   gripper (the palm starts d6 beyond the wrist-2 plane), wrist 1 vs wrist 3 (>= d5 > 0.09).
+# forearm vs wrist 2 always touch at the wrist-1 housing (0.093 m < 0.095); there the distal part
+# of wrist 2 is checked instead (`WRIST2_TIP`: from 0.05 m beyond O_4 to O_5).
+SELF_LINK_PAIRS = (
+    (0, 4), (0, 5), (0, 6), (0, 7),
+    (1, 4), (1, 5), (1, 6), (1, 7),
+    (2, 5), (2, 6), (2, 7),
+    (3, 6), (3, 7),
+    (4, 7),
+)
+WRIST2_TIP = 0.05
+SELF_GRIPPER_LINKS = (0, 1, 2, 3, 4, 5)       # links checked against every gripper box
+
+
+def link_segments(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Capsule end points ``(p0, p1) [B, L, 3]`` for FK frames ``F [B, 7, 4, 4]``."""
+    O, Z = F[..., :3, 3], F[..., :3, 2]
+    p0 = O[:, _FA] + _OA[None, :, None] * Z[:, _FA]
+    p1 = O[:, _FB] + _OB[None, :, None] * Z[:, _FB]
+    return p0, p1
+
+
+def gripper_frames(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotation ``[B, 3, 3]`` (shared by the boxes) and box centres ``[B, 3, 3]``."""
+    R, t = F[:, 6, :3, :3], F[:, 6, :3, 3]
+    return R, np.einsum("bij,kj->bki", R, GRIPPER_BOXES[:, 0]) + t[:, None]
+
+
+# ------------------------------------------------------------------ exact primitives
+def seg_seg_dist2(p0, p1, q0, q1) -> np.ndarray:
+    """Squared distance between segments ``p0-p1`` and ``q0-q1`` (``[..., 3]`` each) -> ``[...]``."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("...i,...i", d1, d1)
+    e = np.einsum("...i,...i", d2, d2)
+    f = np.einsum("...i,...i", d2, r)
+    c = np.einsum("...i,...i", d1, r)
+    b = np.einsum("...i,...i", d1, d2)
+    den = a * e - b * b
+    s = np.where(den > 1e-14, np.clip((b * f - c * e) / np.where(den > 1e-14, den, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / np.where(e > 1e-14, e, 1.0)
+    # t outside [0, 1]: clamp it and recompute s (Ericson, Real-Time Collision Detection 5.1.9)
+    s = np.where(t < 0.0, np.clip(-c / np.where(a > 1e-14, a, 1.0), 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / np.where(a > 1e-14, a, 1.0), 0.0, 1.0), s)
+    t = np.clip(t, 0.0, 1.0)
+    diff = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
+    return np.einsum("...i,...i", diff, diff)
+
+
+def _box_d2(p, lo, hi) -> np.ndarray:
+    """Squared distance of points ``p [..., 3]`` to boxes ``[lo, hi]`` (broadcast)."""
+    d = np.maximum(np.maximum(lo - p, 0.0), p - hi)
+    return np.einsum("...i,...i", d, d)
+
+
+def seg_box_dist2(p0, p1, lo, hi) -> np.ndarray:
+    """Exact squared distance of segments ``p0-p1`` to axis-aligned boxes ``[lo, hi]`` (broadcast
+    ``[..., 3]``) -> ``[...]``. Per axis the clamped offset is linear between the parameters where
+    the segment crosses ``lo`` or ``hi``; on each of the <= 7 pieces the squared distance is one
+    quadratic, minimised in closed form and clamped to the piece."""
+    d = p1 - p0
+    safe = np.where(np.abs(d) > 1e-15, d, 1e-15)
+    cuts = np.concatenate([(lo - p0) / safe, (hi - p0) / safe], axis=-1)           # [..., 6]
+    ts = np.sort(np.concatenate([np.zeros(cuts.shape[:-1] + (1,)), np.clip(cuts, 0.0, 1.0),
+                                 np.ones(cuts.shape[:-1] + (1,))], axis=-1), axis=-1)   # [..., 8]
+    ta, tb = ts[..., :-1], ts[..., 1:]
+    tm = 0.5 * (ta + tb)
+    pm = p0[..., None, :] + tm[..., None] * d[..., None, :]                        # [..., 7, 3]
+    lo_, hi_ = lo[..., None, :], hi[..., None, :]
+    below, above = pm < lo_, pm > hi_
+    # active offset on this piece: p0 + t d - bound on the axes outside the box
+    bound = np.where(below, lo_, np.where(above, hi_, 0.0))
+    act = below | above
+    a0 = np.where(act, p0[..., None, :] - bound, 0.0)
+    a1 = np.where(act, d[..., None, :], 0.0)
+    num = -np.sum(a0 * a1, axis=-1)
+    den = np.sum(a1 * a1, axis=-1)
+    tstar = np.clip(np.where(den > 1e-18, num / np.where(den > 1e-18, den, 1.0), tm), ta, tb)
+    cand = np.concatenate([tstar, ts], axis=-1)                                     # [..., 15]
+    pts = p0[..., None, :] + cand[..., None] * d[..., None, :]
+    return np.min(_box_d2(pts, lo_, hi_), axis=-1)
+
+
+def obb_aabb_overlap(R, c, h, lo, hi) -> np.ndarray:
+    """Separating-axis test of oriented boxes (rotation ``R [..., 3, 3]``, centre ``c [..., 3]``,
+    half extents ``h [..., 3]``) against axis-aligned boxes ``[lo, hi]`` (broadcast) -> ``[...]`` bool."""
+    cb, hb = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    t = cb - c                                                   # world frame
+    A = np.abs(R) + 1e-12                                        # |R_ij|: world axis i . box axis j
+    # world axes
+    sep = np.any(np.abs(t) > hb + np.einsum("...ij,...j->...i", A, h), axis=-1)
+    # box axes
+    tl = np.einsum("...ji,...j->...i", R, t)
+    sep |= np.any(np.abs(tl) > h + np.einsum("...ji,...j->...i", A, hb), axis=-1)
+    # cross products world_i x box_j
+    for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            ra = hb[..., i1] * A[..., i2, j] + hb[..., i2] * A[..., i1, j]
+            rb = h[..., j1] * A[..., i, j2] + h[..., j2] * A[..., i, j1]
+            tt = np.abs(t[..., i2] * R[..., i1, j] - t[..., i1] * R[..., i2, j])
+            sep |= tt > ra + rb
+    return ~sep
+
+
+# ------------------------------------------------------------------ the robot
+_PA = np.array([i for i, _ in SELF_LINK_PAIRS])
+_PB = np.array([j for _, j in SELF_LINK_PAIRS])
+_GL = np.array(SELF_GRIPPER_LINKS)
+
+
+def robot_aabbs(p0, p1, r, R, gc, gh) -> tuple[np.ndarray, np.ndarray]:
+    """World AABBs ``(lo, hi) [B, L + 3, 3]`` of the capsules (radii ``r [L]``) and gripper boxes."""
+    clo = np.minimum(p0, p1) - r[None, :, None]
+    chi = np.maximum(p0, p1) + r[None, :, None]
+    ext = np.einsum("bij,kj->bki", np.abs(R), gh)                 # [B, 3, 3]
+    return np.concatenate([clo, gc - ext], 1), np.concatenate([chi, gc + ext], 1)
+
+
+def _overlap(alo, ahi, blo, bhi) -> np.ndarray:
+    return np.all((alo <= bhi) & (blo <= ahi), axis=-1)
+
+
+def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: bool = True,
+               F: np.ndarray | None = None) -> np.ndarray:
+    """Arm capsules + gripper boxes vs the table top (z = 0), the obstacle boxes ``env_boxes
+    [K, 2, 3]`` and themselves, every robot body grown by ``margin``: ``q [B, 6]`` -> ``[B]`` bool.
+
+    Bounding-box overlap (a conservative bound: disjoint boxes cannot hold touching bodies)
+    selects the pairs that get the exact test."""
+    F = fk_frames(q) if F is None else F
+    p0, p1 = link_segments(F)                                    # [B, L, 3]
+    r = LINK_RADII + margin
+    R, gc = gripper_frames(F)
+    gh = GRIPPER_BOXES[:, 1] + margin                            # [3, 3]
+    lo, hi = robot_aabbs(p0, p1, r, R, gc, gh)                   # [B, L + 3, 3]
+    hit = np.zeros(len(q), bool)
+    if table:
+        hit |= np.any(lo[:, 1:, 2] < 0.0, axis=1)                # exact: lowest point of each body; the base stands on it
+    if len(env_boxes):
+        ov = _overlap(lo[:, :, None], hi[:, :, None], env_boxes[None, None, :, 0], env_boxes[None, None, :, 1])
+        b, k, e = np.nonzero(ov & ~hit[:, None, None])           # (state, body, box)
+        cap = k < NUM_LINKS
+        if cap.any():
+            bb, kk, ee = b[cap], k[cap], e[cap]
+            d2 = seg_box_dist2(p0[bb, kk], p1[bb, kk], env_boxes[ee, 0], env_boxes[ee, 1])
+            hit[bb[d2 < r[kk] ** 2]] = True
+        if (~cap).any():
+            bb, kk, ee = b[~cap], k[~cap] - NUM_LINKS, e[~cap]
+            o = obb_aabb_overlap(R[bb], gc[bb, kk], gh[kk], env_boxes[ee, 0], env_boxes[ee, 1])
+            hit[bb[o]] = True
+    live = np.flatnonzero(~hit)
+    if len(live):
+        hit[live] = self_hits(F[live], margin, p0[live], p1[live], lo[live], hi[live])
+    return hit
+
+
+def self_hits(F: np.ndarray, margin: float, p0=None, p1=None, lo=None, hi=None) -> np.ndarray:
+    """Self-collision of the arm + gripper, bodies grown by ``margin``, for frames ``F [B, 7, 4, 4]`` -> ``[B]``."""
+    r = LINK_RADII + margin
+    R, gc = gripper_frames(F)
+    gh = GRIPPER_BOXES[:, 1] + margin
+    if p0 is None:
+        p0, p1 = link_segments(F)
+        lo, hi = robot_aabbs(p0, p1, r, R, gc, gh)
+    hit = np.zeros(len(F), bool)
+    b, k = np.nonzero(_overlap(lo[:, _PA], hi[:, _PA], lo[:, _PB], hi[:, _PB]))
+    if len(b):
+        i, j = _PA[k], _PB[k]
+        d2 = seg_seg_dist2(p0[b, i], p1[b, i], p0[b, j], p1[b, j])
+        hit[b[d2 < (r[i] + r[j] - margin) ** 2]] = True
+    # forearm vs the distal part of wrist 2
+    u = p1[:, 6] - p0[:, 6]
+    tip0 = p0[:, 6] + WRIST2_TIP * u / np.linalg.norm(u, axis=-1, keepdims=True)
+    hit |= seg_seg_dist2(p0[:, 4], p1[:, 4], tip0, p1[:, 6]) < (r[4] + r[6] - margin) ** 2
+    # links (not grown) vs gripper boxes (grown): the segment in the box frame vs the box
+    b, g, k = np.nonzero(_overlap(lo[:, None, _GL], hi[:, None, _GL], lo[:, NUM_LINKS:, None], hi[:, NUM_LINKS:, None]))
+    if len(b):
+        link = _GL[k]
+        Rt = np.swapaxes(R[b], -1, -2)
+        s0 = np.einsum("nij,nj->ni", Rt, p0[b, link] - gc[b, g])
+        s1 = np.einsum("nij,nj->ni", Rt, p1[b, link] - gc[b, g])
+        d2 = seg_box_dist2(s0, s1, -gh[g], gh[g])
+        hit[b[d2 < LINK_RADII[link] ** 2]] = True
+    return hit
