@@ -41,7 +41,7 @@ def runs(tmp_path_factory):
 
 def test_resume_and_workers_give_the_same_table(runs):
     root, partial = runs
-    assert sum(f.startswith("shard-") for f in partial) == 1
+    assert sum(f.startswith("shard-") and not f.endswith(".plans.npz") for f in partial) == 1
     a, ma = load_split("test", str(root / "final1"))
     b, mb = load_split("test", str(root / "final2"))
     assert len(a["index"]) == N
@@ -105,3 +105,46 @@ def test_bad_input_one_line_errors(tmp_path):
     r = _run(["--split", "test", "--num-samples", "1", "--out", str(tmp_path / "o2"), "--final-dir", str(tmp_path / "f")])
     last = r.stderr.strip().splitlines()[-1]            # (the lines before it are the progress bar)
     assert r.returncode != 0 and "shard-00000.npz" in last and "rerun the generator" in last
+
+
+def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):
+    """Every passing candidate has its certified waypoints beside the table; `verify` (FCL, no
+    margin, its own dense check) finds no violation, and finds one in a corrupted plan."""
+    from tasks.reorientation.selfassess.tables import load_plans, plans_path, save_plans
+    root, _ = runs
+    final = root / "final1"
+    t = load_table(str(final / "test.npz"))
+    p = load_plans(plans_path(str(final / "test.npz")), t)
+    assert len(p["plan_index"]) == int(t["passed"].sum()) > 0
+    assert p["seg_offset"].shape[1] == fz.NUM_SEGMENTS + 1 and p["waypoints"].dtype == np.float32
+    # the stored path lengths add up to the table's cost
+    wp = p["waypoints"].astype(np.float64)
+    for k in range(len(p["plan_index"])):
+        r = int(np.flatnonzero(t["index"] == p["plan_index"][k])[0])
+        j = int(p["plan_candidate"][k])
+        segs = [wp[a:b] for a, b in zip(p["seg_offset"][k, :-1], p["seg_offset"][k, 1:])]
+        length = sum(float(np.linalg.norm(np.diff(s, axis=0), axis=1).sum()) for s in segs)
+        assert abs(length - t["cost"][r, j]) < 1e-3 * t["cost"][r, j]
+    cmd = [sys.executable, "-m", "tasks.reorientation.verify", "--tables", str(final), "--split", "test", "--sample", "2"]
+    ok = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    rep = json.loads(ok.stdout)
+    assert rep["plans_with_violations"] == 0 and rep["states_checked"] > 100
+    # fold the wrist in the middle of the first plan's first carry: verify must flag it
+    bad = dict(p)
+    wp = p["waypoints"].copy()
+    a, b = p["seg_offset"][0, 3], p["seg_offset"][0, 4]
+    mid = np.concatenate([wp[a:a + 1], wp[a:a + 1], wp[a + 1:b]])
+    mid[1, 4] = np.deg2rad(155.0)
+    bad["waypoints"] = np.concatenate([wp[:a], mid, wp[b:]])
+    shift = np.zeros_like(p["seg_offset"])
+    shift[0, 4:] = 1                                   # one waypoint more in plan 0's segment 3 ...
+    shift[1:] = 1                                      # ... moves every later plan by one
+    bad["seg_offset"] = p["seg_offset"] + shift
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "test.npz").write_bytes((final / "test.npz").read_bytes())
+    save_plans(str(folder / "test.plans.npz"), bad)
+    r = subprocess.run(cmd[:4] + [str(folder), "--split", "test"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert json.loads(r.stdout)["plans_with_violations"] >= 1

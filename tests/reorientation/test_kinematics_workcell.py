@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from tasks.reorientation.selfassess import robot as rb
 from tasks.reorientation.selfassess import workcell as wc
 from tasks.reorientation.selfassess.kinematics import fk, ik, pose_error, wrap
 from tasks.reorientation.selfassess.objects import builtin_objects
@@ -29,9 +30,11 @@ def test_ik_out_of_reach_has_no_solution():
 
 
 def _hits_box(q, name):
-    c = wc.robot_spheres(np.asarray([q], float))
+    q = np.asarray([q], float)
+    if name == "table":
+        return bool(rb.robot_hits(q, wc.ENV_BOXES[:0], 0.0, table=0.0)[0])
     box = wc.ENV_BOXES[list(wc.ENV_NAMES).index(name)][None]
-    return bool(wc.spheres_vs_boxes(c, wc.SPHERE_RADII, box)[0])
+    return bool(rb.robot_hits(q, box, 0.0, table=None)[0])
 
 
 def test_known_free_and_colliding_configurations():

@@ -41,6 +41,7 @@ LIFT = 0.10                      # lift height above the placement (m)
 MAX_JUMP = 1.2                   # max joint change (rad) between pre-grasp / grasp / lift on one branch
 MAX_G1, MAX_G2 = 3, 3            # grasps tried per side before a candidate fails with NO_PLAN
 MAX_DRAWS = 200                  # draws of (object, placements) before a sample gives up
+DRAWS_PER_OBJECT = 12            # draws of one object before the sample moves on to the next object
 
 CERT_RESOLUTION = 0.005          # max joint step (rad) of the dense re-check of a passing plan
 
@@ -477,7 +478,8 @@ def run_sample(seed: int, index: int, objects: list[ObjectModel], cfg: PlannerCo
     rng = np.random.default_rng([seed, split, index])
     stats = PlanStats()
     for draw in range(1, MAX_DRAWS + 1):
-        oid = int(rng.integers(len(objects)))
+        # object i mod n (uniform); one that keeps giving feasible direct moves hands over to the next
+        oid = (index + (draw - 1) // DRAWS_PER_OBJECT) % len(objects)
         od = object_data(objects[oid])
         if len(od.prob) < 2:
             continue

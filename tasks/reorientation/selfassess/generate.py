@@ -28,14 +28,17 @@ import numpy as np
 from fapl_jax.errors import UserError
 
 from . import feasibility as fz
+from . import robot as rb
 from . import workcell as wc
-from .grasps import NUM_GRASPS, grasp_settings_hash
+from .grasps import MAX_APPROACH_UP, NUM_GRASPS, grasp_settings_hash
+from .stable_poses import MIN_SUPPORT_MARGIN
 from .objects import get_objects, object_set_hash
 from .planning import RESOLUTION, PlannerConfig
 from .stats import table_stats
-from .tables import TableError, concat, load_table, samples_to_table, save_json, save_table
+from .tables import (TableError, concat, concat_plans, load_plans, load_table, plans_path, samples_to_plans,
+                     samples_to_table, save_json, save_plans, save_table)
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "2.0"
 DEFAULT_SIZES = {"train": 3048, "test": 207}
 SPLIT_ID = {"train": 0, "test": 1}
 
@@ -137,7 +140,9 @@ def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:
     for i in range(start, stop):
         samples.append(fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"]))
         _W["tick"]()
-    save_table(shard_path(out, k), samples_to_table(samples))
+    path = shard_path(out, k)
+    save_plans(plans_path(path), samples_to_plans(samples, fz.NUM_SEGMENTS))     # first: a table implies its plans
+    save_table(path, samples_to_table(samples))
     return k, stop - start, float(sum(s.seconds for s in samples))
 
 
@@ -232,17 +237,22 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
         return None
     if not have:
         raise SystemExit(f"error: no shards in {a.out}; run the generator first")
-    tables = []
+    tables, plans = [], []
     for k in have:
         try:
             tables.append(load_table(shard_path(a.out, k)))
+            plans.append(load_plans(plans_path(shard_path(a.out, k)), tables[-1]))
         except TableError as e:
-            raise SystemExit(f"error: {e}") from None
+            raise SystemExit(f"error: {e} (delete that shard and rerun to regenerate it)") from None
     t = concat(tables)
     path = os.path.join(a.final_dir, f"{a.split}.npz")
     save_table(path, t)
-    with open(path, "rb") as f:
-        digest = hashlib.sha256(f.read()).hexdigest()
+    save_plans(plans_path(path), concat_plans(plans))
+
+    def sha(p):
+        with open(p, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    digest = sha(path)
     mpath = os.path.join(a.final_dir, "manifest.json")
     manifest = {}
     if os.path.isfile(mpath):
@@ -255,6 +265,7 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
     cmd = "python -m tasks.reorientation.generate " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     entry = {
         "file": f"{a.split}.npz", "sha256": digest, "num_samples": int(len(t["index"])),
+        "plans_file": os.path.basename(plans_path(path)), "plans_sha256": sha(plans_path(path)),
         "num_samples_requested": a.num_samples, "complete": bool(complete),
         "seed": a.seed, "split_id": SPLIT_ID[a.split], "planner": a.planner, "planner_seed": a.planner_seed,
         "max_edge_checks": a.max_edge_checks, "shard_size": a.shard_size,
@@ -277,6 +288,15 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
             "num_candidates": fz.NUM_CANDIDATES, "grasps_per_object": NUM_GRASPS, "lift_m": fz.LIFT,
             "edge_resolution_rad": RESOLUTION, "max_g1": fz.MAX_G1, "max_g2": fz.MAX_G2,
             "spots": wc.SPOTS.tolist(), "obstacles": {k: v.tolist() for k, v in wc.OBSTACLES.items()},
+            "collision_model": ("capsules on the UR5 links (ur_description offsets: shoulder 0.13585 m, elbow "
+                                "-0.1197 m), exact gripper boxes, object mesh (FCL); see selfassess/robot.py"),
+            "link_radii_m": dict(zip(rb.LINK_NAMES, rb.LINK_RADII.tolist())),
+            "plan_margins_m": {k: getattr(wc.PLAN, k) for k in wc.PLAN.__dataclass_fields__},
+            "cert_margins_m": {k: getattr(wc.CERT, k) for k in wc.CERT.__dataclass_fields__},
+            "cert_resolution_rad": fz.CERT_RESOLUTION, "lift_table_tolerance_m": wc.LIFT_TABLE_TOL,
+            "min_support_margin_m": MIN_SUPPORT_MARGIN, "max_approach_up": MAX_APPROACH_UP,
+            "objects": "sample i uses object i mod 21 (uniform)",
+            "plans": "<split>.plans.npz: float32 waypoints of the SEGMENTS of every passing candidate",
             "cost": "total joint-space length (rad) of all motions; inf if the candidate fails",
         },
         "versions": _versions(),

@@ -24,7 +24,7 @@ NUM_GRASPS = 384
 FRICTION_DEG = 20.0
 PREGRASP = 0.08                       # pre-grasp retreat along -approach (m)
 APPROACH_CHECKS = (0.0, 0.02, 0.04, 0.06, PREGRASP)
-MAX_APPROACH_UP = 0.45                # world z of the approach axis above this = from below (> ~27 deg up)
+MAX_APPROACH_UP = 1.0                 # world z of the approach axis above this = from below (1.0: any; the table clearance decides)
 TABLE_CLEARANCE = 0.003
 
 

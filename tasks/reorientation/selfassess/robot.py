@@ -185,10 +185,11 @@ def _overlap(alo, ahi, blo, bhi) -> np.ndarray:
     return np.all((alo <= bhi) & (blo <= ahi), axis=-1)
 
 
-def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: bool = True,
+def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: float | None = 0.0,
                F: np.ndarray | None = None) -> np.ndarray:
-    """Arm capsules + gripper boxes vs the table top (z = 0), the obstacle boxes ``env_boxes
-    [K, 2, 3]`` and themselves, every robot body grown by ``margin``: ``q [B, 6]`` -> ``[B]`` bool.
+    """Arm capsules + gripper boxes vs the obstacle boxes ``env_boxes [K, 2, 3]`` and themselves
+    with clearance ``margin``, and (unless ``table`` is None) every body but the base at least
+    ``table`` above the table top z = 0: ``q [B, 6]`` -> colliding ``[B]`` bool.
 
     Bounding-box overlap (a conservative bound: disjoint boxes cannot hold touching bodies)
     selects the pairs that get the exact test."""
@@ -199,8 +200,10 @@ def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: bool 
     gh = GRIPPER_BOXES[:, 1] + margin                            # [3, 3]
     lo, hi = robot_aabbs(p0, p1, r, R, gc, gh)                   # [B, L + 3, 3]
     hit = np.zeros(len(q), bool)
-    if table:
-        hit |= np.any(lo[:, 1:, 2] < 0.0, axis=1)                # exact: lowest point of each body; the base stands on it
+    if table is not None:                                        # exact lowest points; the base stands on the table
+        zc = np.minimum(p0[:, 1:, 2], p1[:, 1:, 2]) - LINK_RADII[1:]
+        zb = gc[..., 2] - np.abs(R[:, 2]) @ GRIPPER_BOXES[:, 1].T
+        hit |= (zc.min(axis=1) < table) | (zb.min(axis=1) < table)
     if len(env_boxes):
         ov = _overlap(lo[:, :, None], hi[:, :, None], env_boxes[None, None, :, 0], env_boxes[None, None, :, 1])
         b, k, e = np.nonzero(ov & ~hit[:, None, None])           # (state, body, box)
@@ -215,18 +218,21 @@ def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: bool 
             hit[bb[o]] = True
     live = np.flatnonzero(~hit)
     if len(live):
-        hit[live] = self_hits(F[live], margin, p0[live], p1[live], lo[live], hi[live])
+        hit[live] = self_hits(F[live], margin, (p0[live], p1[live], lo[live], hi[live], R[live], gc[live]))
     return hit
 
 
-def self_hits(F: np.ndarray, margin: float, p0=None, p1=None, lo=None, hi=None) -> np.ndarray:
-    """Self-collision of the arm + gripper, bodies grown by ``margin``, for frames ``F [B, 7, 4, 4]`` -> ``[B]``."""
+def self_hits(F: np.ndarray, margin: float, geo: tuple | None = None) -> np.ndarray:
+    """Self-collision of the arm + gripper with clearance ``margin``, for frames ``F [B, 7, 4, 4]`` -> ``[B]``
+    (``geo``: the segments, AABBs and gripper frames `robot_hits` already has)."""
     r = LINK_RADII + margin
-    R, gc = gripper_frames(F)
     gh = GRIPPER_BOXES[:, 1] + margin
-    if p0 is None:
+    if geo is None:
         p0, p1 = link_segments(F)
+        R, gc = gripper_frames(F)
         lo, hi = robot_aabbs(p0, p1, r, R, gc, gh)
+    else:
+        p0, p1, lo, hi, R, gc = geo
     hit = np.zeros(len(F), bool)
     b, k = np.nonzero(_overlap(lo[:, _PA], hi[:, _PA], lo[:, _PB], hi[:, _PB]))
     if len(b):

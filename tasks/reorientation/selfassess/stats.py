@@ -13,7 +13,8 @@ def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, f
     ``passed [N, 25]``, ``pose_idx [N, 25]``. Pairs (j, j+1) inside one spot are split by whether
     the two share the stable pose (they then differ in yaw) or not; (j, j+5) is the same
     (pose, yaw) at the next spot. ``chance`` is the agreement of two independent candidates with
-    the overall pass rate.
+    the overall pass rate; ``above_chance_points`` = 100 x (agreement over all those adjacent
+    pairs - chance).
     """
     j = np.arange(passed.shape[1] - 1)
     inside = (j % COMBOS_PER_SPOT) != COMBOS_PER_SPOT - 1
@@ -23,6 +24,8 @@ def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, f
     k = np.arange(passed.shape[1] - COMBOS_PER_SPOT)
     across = passed[:, k] == passed[:, k + COMBOS_PER_SPOT]
     p = float(passed.mean())
+    chance = p * p + (1 - p) * (1 - p)
+    every = np.concatenate([agree.ravel(), across.ravel()])
 
     def frac(x):
         return float(x.mean()) if x.size else float("nan")
@@ -33,8 +36,19 @@ def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, f
         "adjacent_other_pose": frac(agree[~same_pose]),
         "adjacent_other_pose_pairs": int((~same_pose).sum()),
         "adjacent_spot_same_combo": frac(across),
-        "chance": p * p + (1 - p) * (1 - p),
+        "chance": chance,
+        "adjacent_all": frac(every),
+        "above_chance_points": 100.0 * (frac(every) - chance),
     }
+
+
+def re_success(passed: np.ndarray, trials: int = 5) -> float:
+    """Expected success of RE (``trials`` distinct candidates drawn uniformly) over samples
+    ``passed [N, C]``: mean of 1 - C(C - k, trials) / C(C, trials), k = passing candidates."""
+    from math import comb
+    C = passed.shape[1]
+    k = passed.sum(1)
+    return float(np.mean([1.0 - comb(C - int(n), trials) / comb(C, trials) for n in k]))
 
 
 def table_stats(t: dict[str, np.ndarray]) -> dict:
@@ -48,6 +62,7 @@ def table_stats(t: dict[str, np.ndarray]) -> dict:
         "num_samples": int(len(passed)),
         "candidate_pass_fraction": float(passed.mean()),
         "samples_with_a_passing_candidate": float(passed.any(1).mean()),
+        "re_success_5_trials": re_success(passed),
         "passing_candidates_per_sample_mean": float(passed.sum(1).mean()),
         "failure_reasons_fraction_of_failures": {REASON_NAMES[k]: float(c / max(len(fails), 1))
                                                  for k, c in enumerate(counts) if k},
@@ -64,7 +79,10 @@ def table_stats(t: dict[str, np.ndarray]) -> dict:
         "ompl_calls_per_sample_mean": float(t["ompl_calls"].mean()),
         "ompl_unsolved_total": int((t["ompl_calls"] - t["ompl_solved"]).sum()),
         "planner_guard_hits_total": int(t["guard_hits"].sum()),
-        "objects_count": np.bincount(t["object_id"].astype(int)).tolist(),
+        "objects_count": np.bincount(t["object_id"].astype(int), minlength=21).tolist(),
+        "samples_with_a_passing_candidate_per_object": [
+            float(passed[t["object_id"] == k].any(1).mean()) if np.any(t["object_id"] == k) else None
+            for k in range(max(21, int(t["object_id"].max()) + 1))],
     }
 
 

@@ -191,3 +191,103 @@ def load_split(split: str, folder: str = "data/reorientation/tables") -> tuple[d
     if len(t["index"]) != entry.get("num_samples"):
         raise TableError(f"{path}: {len(t['index'])} samples but the manifest says {entry.get('num_samples')}")
     return t, manifest
+
+
+# ------------------------------------------------------------------ plans (the certified motions of every passing candidate)
+PLAN_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
+    "plan_index": ("int64", ()),            # [P] sample index (matches the table's ``index``)
+    "plan_candidate": ("int8", ()),         # [P] candidate j
+    "grasp_pose": ("float32", (2, 4, 4)),   # [P, 2, 4, 4] TCP pose in the object frame of grasp1, grasp2
+    "seg_offset": ("int64", ()),            # [P, S + 1] offsets of the S segments into ``waypoints``
+}
+PLANS_SCHEMA_VERSION = 1
+
+
+def plans_path(table_path: str) -> str:
+    """The plans file beside a table: ``x/test.npz -> x/test.plans.npz``."""
+    return table_path[:-4] + ".plans.npz" if table_path.endswith(".npz") else table_path + ".plans.npz"
+
+
+def samples_to_plans(samples: list, num_segments: int) -> dict[str, np.ndarray]:
+    """The plans of `feasibility.Sample` results: per passing candidate its ``num_segments``
+    waypoint arrays, concatenated into ``waypoints [M, 6] float32`` with ``seg_offset``."""
+    idx, cand, gp, offs, wps, n = [], [], [], [], [], 0
+    for s in samples:
+        for j, segs in s.plans or []:
+            assert len(segs) == num_segments
+            idx.append(s.index), cand.append(j), gp.append(s.grasp_poses[j])
+            lens = [len(w) for w in segs]
+            offs.append(n + np.concatenate([[0], np.cumsum(lens)]))
+            wps.extend(segs)
+            n += sum(lens)
+    return {
+        "plan_index": np.asarray(idx, np.int64),
+        "plan_candidate": np.asarray(cand, np.int8),
+        "grasp_pose": np.asarray(gp, np.float32).reshape(-1, 2, 4, 4),
+        "seg_offset": np.asarray(offs, np.int64).reshape(-1, num_segments + 1),
+        "waypoints": (np.concatenate(wps).astype(np.float32) if wps else np.zeros((0, 6), np.float32)),
+    }
+
+
+def validate_plans(p: dict[str, np.ndarray], path: str, table: dict | None = None) -> None:
+    """Raise `TableError` (one line, naming ``path``) if plans ``p`` break the schema or, given the
+    ``table``, do not match its passing candidates one to one."""
+    for k in list(PLAN_FIELDS) + ["waypoints"]:
+        if k not in p:
+            raise TableError(f"{path}: missing field {k!r}; regenerate the tables")
+    n = len(p["plan_index"])
+    wp, off = p["waypoints"], p["seg_offset"]
+    if wp.dtype != np.float32 or wp.ndim != 2 or wp.shape[1] != 6 or not np.all(np.isfinite(wp)):
+        raise TableError(f"{path}: 'waypoints' must be finite float32 [M, 6]; regenerate the tables")
+    if off.ndim != 2 or len(off) != n or len(p["plan_candidate"]) != n or p["grasp_pose"].shape != (n, 2, 4, 4):
+        raise TableError(f"{path}: plan arrays disagree in length; regenerate the tables")
+    if n and (np.any(np.diff(off, axis=1) < 1) or off.min() < 0 or off.max() > len(wp)):
+        raise TableError(f"{path}: 'seg_offset' is not increasing within [0, {len(wp)}]; regenerate the tables")
+    if table is not None:
+        r, c = np.nonzero(table["passed"])
+        want = set(zip(table["index"][r].tolist(), c.tolist()))
+        have = set(zip(p["plan_index"].tolist(), p["plan_candidate"].tolist()))
+        if want != have or len(have) != n:
+            raise TableError(f"{path}: {n} plans for {len(want)} passing candidates (or not the same ones); "
+                             f"regenerate the tables")
+
+
+def concat_plans(plans: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate plans (shifting the offsets), sorted by (sample index, candidate)."""
+    shift, parts = 0, []
+    for p in plans:
+        parts.append(dict(p, seg_offset=p["seg_offset"] + shift))
+        shift += len(p["waypoints"])
+    out = {k: np.concatenate([q[k] for q in parts]) for k in PLAN_FIELDS}
+    wp = np.concatenate([q["waypoints"] for q in parts])
+    order = np.lexsort((out["plan_candidate"], out["plan_index"]))
+    out = {k: v[order] for k, v in out.items()}
+    # re-pack the waypoints in the new order so offsets stay increasing
+    segs = [wp[a:b] for a, b in zip(out["seg_offset"][:, 0], out["seg_offset"][:, -1])]
+    base = np.concatenate([[0], np.cumsum([len(s) for s in segs])])[:-1]
+    out["seg_offset"] = out["seg_offset"] - out["seg_offset"][:, :1] + base[:, None]
+    out["waypoints"] = np.concatenate(segs) if segs else np.zeros((0, 6), np.float32)
+    return out
+
+
+def save_plans(path: str, plans: dict[str, np.ndarray]) -> None:
+    """Validate and write plans atomically (compressed npz)."""
+    validate_plans(plans, path)
+    arrays = dict(plans, plans_schema_version=np.int32(PLANS_SCHEMA_VERSION))
+    atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def load_plans(path: str, table: dict | None = None) -> dict[str, np.ndarray]:
+    """Load and validate a plans file (against ``table`` if given); one-line `TableError`s."""
+    if not os.path.isfile(path):
+        raise TableError(f"{path}: no such file; regenerate the tables (the generator writes it beside them)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            p = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/npy corruption shows up as many exception types
+        raise TableError(f"{path}: unreadable ({type(e).__name__}); regenerate the tables") from None
+    v = p.pop("plans_schema_version", None)
+    if v is None or int(v) != PLANS_SCHEMA_VERSION:
+        raise TableError(f"{path}: plans_schema_version {None if v is None else int(v)} != {PLANS_SCHEMA_VERSION}")
+    validate_plans(p, path, table)
+    return p

@@ -35,16 +35,16 @@ HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 # The arm's zero posture points along -x, so the workspace lies at x < 0 ("in front" = -x).
 TABLE = np.array([[-1.20, -1.20, -0.05], [1.20, 1.20, 0.0]])      # bigger than the reach (1.1 m)
 OBSTACLES = {
-    "back_wall": np.array([[-0.84, -0.75, 0.0], [-0.80, 0.75, 0.90]]),
+    "back_wall": np.array([[-0.90, -0.75, 0.0], [-0.86, 0.75, 0.90]]),
     "shelf": np.array([[-0.80, -0.62, 0.27], [-0.50, -0.18, 0.29]]),
-    "post": np.array([[-0.66, 0.30, 0.0], [-0.61, 0.35, 0.55]]),
-    "bin_edge": np.array([[-0.62, 0.43, 0.0], [-0.18, 0.45, 0.10]]),
+    "post": np.array([[-0.72, 0.34, 0.0], [-0.67, 0.39, 0.55]]),
+    "bin_edge": np.array([[-0.62, 0.56, 0.0], [-0.18, 0.58, 0.06]]),
 }
 ENV_NAMES = ("table",) + tuple(OBSTACLES)
 ENV_BOXES = np.stack([TABLE] + list(OBSTACLES.values()))          # [K, 2, 3]
 
 # table spots for the reorientation candidates, ordered along an arc so neighbours are close
-SPOTS = np.array([[-0.36, -0.46], [-0.60, -0.30], [-0.62, 0.02], [-0.52, 0.26], [-0.34, 0.53]])
+SPOTS = np.array([[-0.40, -0.42], [-0.47, -0.22], [-0.52, 0.02], [-0.47, 0.24], [-0.36, 0.42]])
 # region for initial / target placements: radius and polar angle around the base (pi = straight ahead)
 PLACE_RADIUS = (0.36, 0.66)
 PLACE_ANGLE = (np.pi - 1.05, np.pi + 1.05)
@@ -68,11 +68,10 @@ LIFT_TABLE_TOL = 0.001        # a carried object leaving / reaching the table ma
 
 
 def robot_env_collision(q: np.ndarray, frames: np.ndarray | None = None, margins: Margins = PLAN,
-                        boxes: np.ndarray = ENV_BOXES[1:]) -> np.ndarray:
-    """Arm + gripper vs table, obstacles and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
+                        boxes: np.ndarray | None = None) -> np.ndarray:
+    """Arm + gripper vs table, obstacles (default all) and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
     F = fk_frames(q) if frames is None else frames
-    hit = rb.robot_hits(q, boxes, margins.body, table=False, F=F)
-    return hit | table_hits(F, margins.table)
+    return rb.robot_hits(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
 
 
 def table_hits(F: np.ndarray, margin: float) -> np.ndarray:
