@@ -84,3 +84,44 @@ def format_correlation(c: dict) -> str:
             f"passes {100 * c['pass_rate_of_most_similar_to_a_failure']:.1f}% (to a pass: "
             f"{100 * c['pass_rate_of_most_similar_to_a_pass']:.1f}%; base rate "
             f"{100 * c['pass_rate']:.1f}%)")
+
+
+# The paper's orderings (Table III), each tested as a paired difference over seeds; SP-sim
+# (structure-aware elimination) is compared with the learned policies too.
+CLAIMS = (("FMP-2", "FMP-1"), ("FMP-1", "SP"), ("SP", "LPRE"), ("LPRE", "RE"),
+          ("FMP-1", "SP-sim"), ("FMP-2", "SP-sim"), ("SP-sim", "SP"))
+
+
+def paired_claims(summaries: dict, claims=CLAIMS) -> dict:
+    """For each (A, B): per-seed A - B in tsr and 100/pc with mean and a 95% interval over seeds
+    (normal approximation, t-free for brevity). Seed s of A pairs with seed s of B; a method
+    with one seed (deterministic: SP, SP-sim, Oracle) is paired with every seed of the other.
+    ``holds`` = the interval lies above 0; with one seed on both sides there is no interval."""
+    out = {}
+    for a, b in claims:
+        if a not in summaries or b not in summaries:
+            continue
+        sa, sb = summaries[a]["seeds"], summaries[b]["seeds"]
+        n = max(len(sa), len(sb))
+        entry = {"num_seeds": n}
+        for metric in ("tsr", "pc_inv"):
+            da = np.array([s[metric] for s in sa] * (n if len(sa) == 1 else 1))[:n]
+            db = np.array([s[metric] for s in sb] * (n if len(sb) == 1 else 1))[:n]
+            diffs = da - db
+            half = 1.96 * diffs.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
+            lo, hi = diffs.mean() - half, diffs.mean() + half
+            entry[metric] = {"per_seed_diff": diffs.tolist(), "mean_diff": float(diffs.mean()),
+                             "ci95": [float(lo), float(hi)], "holds": bool(n > 1 and lo > 0)}
+        out[f"{a} > {b}"] = entry
+    return out
+
+
+def format_paired_claims(claims: dict) -> str:
+    lines = ["Orderings (A - B, 95% interval over seeds; holds = interval above 0):"]
+    for name, e in claims.items():
+        t, p = e["tsr"], e["pc_inv"]
+        lines.append(f"  {name:16s} tsr {100 * t['mean_diff']:+6.2f} pts [{100 * t['ci95'][0]:+6.2f}, "
+                     f"{100 * t['ci95'][1]:+6.2f}] {'holds' if t['holds'] else 'does not hold'}; "
+                     f"100/pc {p['mean_diff']:+.3f} [{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}] "
+                     f"{'holds' if p['holds'] else 'does not hold'}")
+    return "\n".join(lines)

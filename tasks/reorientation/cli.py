@@ -14,14 +14,14 @@ from fapl_jax import artifacts, dqn, evaluation, policies
 from fapl_jax.episode import Policy
 from fapl_jax.errors import UserError
 from fapl_jax.progress import host_progress
-from tasks.reorientation import learning, task
+from tasks.reorientation import learning, sp_sim, task
 
 TASK = "reorientation"
 SHIPPED = learning.REPO / "data" / "reorientation" / "checkpoints"
 PAPER_TABLE_III = {"RE": (77.50, 3.07, 2.18), "LPRE": (79.33, 3.48, 1.90),
                    "SP": (81.64, 3.25, 2.05), "FMP-1": (86.96, 3.91, 1.77),
                    "FMP-2": (89.37, 4.55, 1.61)}
-ORDER = ["RE", "LPRE", "SP", "FMP-1", "FMP-2", "Oracle"]
+ORDER = ["RE", "LPRE", "SP", "SP-sim", "FMP-1", "FMP-2", "Oracle"]
 QFS = {"fmp1": task.fmp1, "fmp2": task.fmp2}
 
 
@@ -139,6 +139,9 @@ def train(args: argparse.Namespace) -> None:
                             lambda p: learning.engine_samples(p, geo, test))
     samples = learning.engine_samples(params0, geo, table)
     spec = task.episode_spec(c_ref)
+    bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
+    print(f"SP-sim: bandwidth h = {bandwidth} chosen on the train split (tsr "
+          + ", ".join(f"{h}: {100 * v['tsr']:.2f}%" for h, v in sweep.items()) + ")")
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
                               progress_every=max(1, args.num_updates // 100))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
@@ -169,7 +172,7 @@ def train(args: argparse.Namespace) -> None:
         num_train=int(len(table["index"])), tables=str(args.tables),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
-        dqn=stats, files=files)
+        sp_sim={"bandwidth": bandwidth, "train_sweep": sweep}, dqn=stats, files=files)
     artifacts.atomic_write_json(out / "manifest.json", manifest)
     print(f"wrote {out} in {time.time() - started:.1f} s")
 
@@ -211,6 +214,10 @@ def evaluate(args: argparse.Namespace) -> None:
     test, samples, fa, train_manifest, c_ref = _load_run(ckpt, args.tables)
     spec = task.episode_spec(c_ref)
     num_seeds = jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0]
+    bandwidth = (train_manifest.get("sp_sim") or {}).get("bandwidth")
+    if bandwidth is None:
+        print(f"note: --checkpoints {ckpt} predate SP-sim (no bandwidth in manifest.json): SP-sim is "
+              f"left out; retrain with `python train.py --task {TASK}` to include it")
     methods = {
         "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
         "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
@@ -221,24 +228,29 @@ def evaluate(args: argparse.Namespace) -> None:
                                    num_seeds),
         "Oracle": evaluation.Method(oracle_policy(), None, False, 1),
     }
+    if bandwidth is not None:
+        methods["SP-sim"] = evaluation.Method(sp_sim.sp_sim_policy(), np.float32(bandwidth), False, 1)
+    order = [m for m in ORDER if m in methods]
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
     rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
     summaries = evaluation.summarize_methods(rollouts, key_boot)
     corr = analysis.candidate_correlation(samples)
     claim = analysis.claim_vs_sp(summaries)
+    orderings = analysis.paired_claims(summaries)
     n = int(len(test["index"]))
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
                                        trained_with=train_manifest)
     results = evaluation.results_document(
-        TASK, "test", n, spec, summaries, ORDER, manifest,
+        TASK, "test", n, spec, summaries, order, manifest,
         pi0={"top1_pass": learning.pi0_top1_pass(samples)}, correlation=corr,
-        claim_fmp_beat_sp=claim, c_ref=c_ref)
+        claim_fmp_beat_sp=claim, orderings=orderings, sp_sim_bandwidth=bandwidth, c_ref=c_ref)
     print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
           f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
           f"{num_seeds} training seeds")
-    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_III, with_pc=True))
+    print(evaluation.format_table(summaries, order, paper=PAPER_TABLE_III, with_pc=True))
     print(analysis.format_claim(claim))
+    print(analysis.format_paired_claims(orderings))
     print(analysis.format_correlation(corr))
     out = Path(args.out)
     artifacts.atomic_write_json(out / "results.json", results)

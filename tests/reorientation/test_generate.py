@@ -91,7 +91,8 @@ def test_inspect_prints_and_draws(runs, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "passed" in r.stdout and os.path.getsize(png) > 10000
-    assert len([ln for ln in r.stdout.splitlines() if ln[:2].strip().isdigit()]) == 25
+    import re
+    assert len([ln for ln in r.stdout.splitlines() if re.match(r"^\s*\d+\s+\d+\s+\d+\s", ln)]) == 25
     bad = subprocess.run([sys.executable, "-m", "tasks.reorientation.selfassess.inspect", "--tables", str(root / "final1"),
                           "--split", "test", "--sample", "99"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "out of range" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

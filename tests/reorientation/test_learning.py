@@ -179,7 +179,7 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path):
     assert evaluate.main(["--task", "reorientation", "--tables", tables_dir, "--checkpoints",
                           str(out), "--out", str(ev), "--case", "2", "--plot", str(ev)]) == 0
     res = json.loads((ev / "results.json").read_text())
-    assert set(res["methods"]) == {"RE", "LPRE", "SP", "FMP-1", "FMP-2", "Oracle"}
+    assert set(res["methods"]) == {"RE", "LPRE", "SP", "SP-sim", "FMP-1", "FMP-2", "Oracle"}
     for m in res["methods"].values():
         assert 0.0 <= m["tsr"] <= 1.0 and len(m["tsr_ci"]) == 2 and "pc_inv" in m
     assert res["methods"]["Oracle"]["tsr"] == pytest.approx(

@@ -169,6 +169,9 @@ def main(argv=None) -> int:
     p.add_argument("--candidate", type=int, default=None,
                    help="candidate 0..24 whose grasps are drawn (default: the cheapest passing one)")
     p.add_argument("--png", default=None, help="write a picture of the scene to this .png file")
+    p.add_argument("--animate", default=None,
+                   help="play the stored plan of --candidate (default: the cheapest passing one) into this "
+                        ".gif, or a strip of frames for a .png path (needs <split>.plans.npz beside the table)")
     p.add_argument("--objects", default=None,
                    help="folder of .obj/.stl meshes the table was made with (default: the 21 built-in)")
     from fapl_jax.cli_checks import show_defaults
@@ -181,7 +184,9 @@ def main(argv=None) -> int:
             from fapl_jax.errors import UserError
 
             try:
-                cli_checks.output_file("--png", a.png)
+                for flag, path in (("--png", a.png), ("--animate", a.animate)):
+                    if path:
+                        cli_checks.output_file(flag, path)
             except UserError as e:
                 raise ValueError(str(e)) from None
         t = load_table(a.file) if a.file else load_split(a.split, a.tables)[0]
@@ -201,7 +206,37 @@ def main(argv=None) -> int:
     if a.png:
         print(draw(t, i, objects, a.png, a.candidate) or "no passing candidate: no arm drawn")
         print(f"wrote {a.png}")
+    if a.animate:
+        try:
+            print(animate_plan(t, i, objects, a.file or f"{a.tables}/{a.split}.npz", a.candidate, a.animate))
+        except (TableError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     return 0
+
+
+def animate_plan(t: dict, i: int, objects, table_path: str, cand: int | None, out: str) -> str:
+    """Render the stored plan of candidate ``cand`` (default: the cheapest passing) of row ``i``."""
+    from .animate import plan_states, render
+    from .tables import load_plans, plans_path
+    passed = t["passed"][i]
+    if cand is None:
+        if not passed.any():
+            raise ValueError(f"sample row {i} has no passing candidate: no plan to animate; pick another --sample")
+        cand = int(np.argmin(np.where(passed, t["cost"][i], np.inf)))
+    if not passed[cand]:
+        raise ValueError(f"--candidate {cand} of sample row {i} did not pass: it has no plan; pick a passing one")
+    plans = load_plans(plans_path(table_path), t)
+    k = int(np.flatnonzero((plans["plan_index"] == t["index"][i]) & (plans["plan_candidate"] == cand))[0])
+    poses = {"init": t["initial_pose"][i].astype(float), "cand": t["candidate_pose"][i, cand].astype(float),
+             "target": t["target_pose"][i].astype(float)}
+    q, W, labels = plan_states(plans, k, poses)
+    mesh = objects[int(t["object_id"][i])].mesh
+    placements = [(poses["init"], "royalblue"), (poses["cand"], "orange"), (poses["target"], "seagreen")]
+    title = (f"sample {int(t['index'][i])} ({objects[int(t['object_id'][i])].name}), candidate {cand}, "
+             f"cost {t['cost'][i, cand]:.1f} rad")
+    n = render(q, W, labels, mesh, placements, out, title)
+    return f"wrote {out} ({n} frames of {len(q)} states)"
 
 
 if __name__ == "__main__":
