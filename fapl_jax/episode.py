@@ -52,17 +52,27 @@ class Policy(NamedTuple):
     ``select`` must never return an action with ``tried[action]`` set while an untried action
     remains; the first trial is the one where ``tried`` is all False. A policy that never
     reads ``key`` sets ``stochastic=False``: rollouts then skip generating per-trial keys
-    (threefry on CPU costs more than a table episode itself).
+    (threefry on CPU costs more than a table episode itself). ``episode_key=True``: the policy
+    wants the same key at every trial of an episode (it derives the trial's randomness from
+    the key and the number of tried actions).
+
+    ``plan(params, obs, key, num_trials) -> [num_trials] int32`` (optional, for open-loop
+    policies that read neither memory nor carry): the actions ``select`` would take at trials
+    0..num_trials-1 while every trial fails, computed at once (``num_trials <= A``). The
+    rollout then calls it instead of ``select``; tests check that both agree.
     """
 
     select: Callable[..., tuple[Array, Any]]
     init_carry: Callable[[], Any]
     stochastic: bool = True
+    episode_key: bool = False
+    plan: Callable[..., Array] | None = None
 
 
 def _trial_keys(policy: Policy, key: Array, num: int) -> Array:
-    """``num`` keys from ``key``, or copies of it when the policy ignores keys."""
-    if policy.stochastic:
+    """``num`` keys from ``key``, or copies of it when the policy ignores keys (or wants the
+    same key every trial)."""
+    if policy.stochastic and not policy.episode_key:
         return jax.random.split(key, num)
     return jnp.broadcast_to(key, (num, *key.shape))
 
@@ -115,30 +125,97 @@ def step(spec: EpisodeSpec, assess_data: Any, state: EpisodeState, action: Array
                                  cost.astype(jnp.float32))
 
 
+def _select_failing(spec: EpisodeSpec, policy: Policy, params: Any, obs: dict,
+                    key: Array) -> tuple[Array, Array, Array, Any]:
+    """The T actions ``select`` takes while every trial fails.
+
+    A trial is live only if all earlier trials failed, so this fixes every live action.
+    Returns actions [T], memories [T+1, A] and tried [T+1, A] (index k = after k failures)
+    and the carries [T+1, ...] (index k = after k trials). Unrolled for small T, so XLA
+    drops what the policy does not read (e.g. SP never reads the memory).
+    """
+    m0, tried0, carry0 = (init_memory(spec.memory, obs["prior"]),
+                          jnp.zeros((spec.num_actions,), bool), policy.init_carry())
+
+    def body(state, key):
+        memory, tried, carry = state
+        action, carry = policy.select(params, obs, memory, tried, carry, key)
+        memory, tried = update_memory(spec, memory, tried, action, jnp.bool_(True),
+                                      jnp.bool_(False))
+        return (memory, tried, carry), (action.astype(jnp.int32), memory, tried, carry)
+
+    keys = _trial_keys(policy, key, spec.max_trials)
+    unroll = spec.max_trials if spec.max_trials <= 8 else 1
+    _, (actions, mems, trieds, carries) = jax.lax.scan(body, (m0, tried0, carry0), keys,
+                                                       unroll=unroll)
+    first = lambda x0, xs: jnp.concatenate([x0[None], xs])
+    return (actions, first(m0, mems), first(tried0, trieds),
+            jax.tree_util.tree_map(first, carry0, carries))
+
+
+def _planned(spec: EpisodeSpec, policy: Policy, params: Any, obs: dict,
+             key: Array) -> tuple[Array, Array, Array, Any]:
+    """As ``_select_failing`` from the policy's ``plan`` (one call for all T actions)."""
+    actions = policy.plan(params, obs, key, spec.max_trials).astype(jnp.int32)
+    m0 = init_memory(spec.memory, obs["prior"])
+
+    def body(state, action):
+        memory, tried = update_memory(spec, *state, action, jnp.bool_(True), jnp.bool_(False))
+        return (memory, tried), (memory, tried)
+
+    tried0 = jnp.zeros((spec.num_actions,), bool)
+    _, (mems, trieds) = jax.lax.scan(body, (m0, tried0), actions, unroll=True)
+    carry0 = policy.init_carry()
+    carries = jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (spec.max_trials + 1, *x.shape)), carry0)
+    return (actions, jnp.concatenate([m0[None], mems]),
+            jnp.concatenate([tried0[None], trieds]), carries)
+
+
 def rollout(spec: EpisodeSpec, policy: Policy, params: Any, sample: dict,
             key: Array) -> tuple[EpisodeState, StepRecord]:
     """Run one episode of T trials with done masking.
+
+    The same result as T calls of ``step`` with the policy's actions (trials after the
+    episode ended are not live; their actions are what the policy would pick had the episode
+    gone on failing). The actions are chosen first (``_select_failing`` or the policy's
+    ``plan``), then checked at once; per-trial state exists only where something reads it.
 
     Args:
       sample: ``{"obs": ..., "assess": ...}`` for one sample (no leading axis).
     Returns:
       the final EpisodeState and a StepRecord with fields of shape [T].
     """
-    obs = sample["obs"]
-    state = reset(spec, obs, policy.init_carry())
-
-    def body(state, key):
-        action, carry = policy.select(params, obs, state.memory, state.tried, state.carry, key)
-        return step(spec, sample["assess"], state, action, carry)
-
-    return jax.lax.scan(body, state, _trial_keys(policy, key, spec.max_trials))
+    obs, t_max = sample["obs"], spec.max_trials
+    use_plan = policy.plan is not None and t_max <= spec.num_actions
+    actions, mems, trieds, carries = (_planned if use_plan else _select_failing)(
+        spec, policy, params, obs, key)
+    hit, cost = jax.vmap(lambda a: spec.assess(sample["assess"], a))(actions)
+    hit = hit.astype(bool)
+    passed = hit.any()
+    used = jnp.where(passed, jnp.argmax(hit) + 1, t_max).astype(jnp.int32)
+    live = jnp.arange(t_max) < used
+    hit = hit & live
+    cost = cost.astype(jnp.float32)
+    final = EpisodeState(
+        memory=mems[used - passed.astype(jnp.int32)],
+        tried=trieds[used],
+        t=used,
+        done=jnp.ones((), bool),
+        passed=passed,
+        cost=jnp.where(passed, cost[used - 1], jnp.inf).astype(jnp.float32),
+        carry=jax.tree_util.tree_map(lambda x: x[used], carries),
+    )
+    reward = jnp.where(live, spec.reward(hit, cost), 0.0).astype(jnp.float32)
+    return final, StepRecord(actions, live, hit, reward, cost)
 
 
 def batch_rollout(spec: EpisodeSpec, policy: Policy, params: Any, samples: dict,
                   key: Array) -> tuple[EpisodeState, StepRecord]:
     """``rollout`` vmapped over samples [N, ...]; one key per sample is split from ``key``."""
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-    keys = _trial_keys(policy, key, n)
+    keys = (jax.random.split(key, n) if policy.stochastic
+            else jnp.broadcast_to(key, (n, *key.shape)))
     return jax.vmap(lambda s, k: rollout(spec, policy, params, s, k))(samples, keys)
 
 

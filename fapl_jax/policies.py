@@ -18,8 +18,15 @@ Array = jax.Array
 
 
 def masked_argmax(scores: Array, tried: Array) -> Array:
-    """argmax over untried actions. scores: [A] float, tried: [A] bool -> [] int32."""
-    return jnp.argmax(jnp.where(tried, -jnp.inf, scores)).astype(jnp.int32)
+    """argmax over untried actions. scores: [A] float, tried: [A] bool -> [] int32.
+
+    NaN scores rank below every number; with no number left among the untried actions the
+    first untried action is taken (a tried one only when all are tried).
+    """
+    masked = jnp.where(tried | jnp.isnan(scores), -jnp.inf, scores)
+    best = jnp.argmax(masked)
+    # Every untried score is -inf or NaN: argmax fell on index 0, which may be tried.
+    return jnp.where(tried[best], jnp.argmax(~tried), best).astype(jnp.int32)
 
 
 def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Array:
@@ -27,44 +34,126 @@ def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Arra
 
     Q-policies break ties by pi0's scores: e.g. classification's FMP-1, Q = softmax(pi0) * m,
     underflows to exact zeros far down pi0's ranking, where plain argmax would take the lowest
-    index instead of pi0's next choice. scores, tiebreak: [A] float, tried: [A] bool.
+    index instead of pi0's next choice. NaN ranks below every number in both; a tried action
+    is taken only when all are tried. scores, tiebreak: [A] float, tried: [A] bool.
     """
-    masked = jnp.where(tried, -jnp.inf, scores)
+    masked = jnp.where(tried | jnp.isnan(scores), -jnp.inf, scores)
     best = (masked == masked.max()) & ~tried
-    return jnp.argmax(jnp.where(best, tiebreak, -jnp.inf)).astype(jnp.int32)
+    pick = jnp.argmax(jnp.where(best & ~jnp.isnan(tiebreak), tiebreak, -jnp.inf))
+    return jnp.where(best[pick], pick, masked_argmax(jnp.zeros_like(scores), ~best | tried)
+                     ).astype(jnp.int32)
 
 
 def random_untried(key: Array, tried: Array) -> Array:
-    """Uniform draw among untried actions. tried: [A] bool -> [] int32."""
+    """Uniform draw among untried actions (one Gumbel per action). tried: [A] bool -> [] int32.
+
+    Used by epsilon-greedy exploration; RE and LPRE use ``nth_untried`` draws instead.
+    """
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
 
 
-def _stateless(select_fn: Callable[..., Array], stochastic: bool) -> Policy:
+def _uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
+    """Trial t's draw of RE/LPRE: uniform in [0, A - t) from ``fold_in(key, t)``.
+
+    jax.random.randint reduces 64 random bits modulo A - t: uniform up to a bias below
+    (A - t) / 2^64. t: [] int32 -> [] int32.
+    """
+    n = jnp.maximum(num_actions - t, 1)
+    return jax.random.randint(jax.random.fold_in(key, t), (), 0, n, jnp.int32)
+
+
+def nth_untried(tried: Array, rank: Array) -> Array:
+    """The ``rank``-th (0-based) untried action in index order. tried [A] bool -> [] int32."""
+    return jnp.argmax(jnp.cumsum(~tried) > rank).astype(jnp.int32)
+
+
+def _nth_not_in(chosen: list[Array], rank: Array) -> Array:
+    """The ``rank``-th action not in ``chosen`` (distinct ints), in index order: walk the
+    chosen ones in increasing order and step over each at or below the running answer."""
+    if not chosen:
+        return rank
+    index = rank
+    for c in jnp.sort(jnp.stack(chosen)):
+        index = index + (c <= index)
+    return index
+
+
+def _random_order(key: Array, first: list[Array], num_actions: int, num_trials: int) -> Array:
+    """``first`` then uniform draws without replacement: [num_trials] int32 (plan of RE/LPRE)."""
+    chosen = list(first)
+    for t in range(len(first), num_trials):
+        rank = _uniform_rank(key, jnp.int32(t), num_actions)
+        chosen.append(_nth_not_in(chosen, rank).astype(jnp.int32))
+    return jnp.stack(chosen)
+
+
+def _stateless(select_fn: Callable[..., Array], stochastic: bool,
+               plan: Callable[..., Array] | None = None, episode_key: bool = False) -> Policy:
     def select(params, obs, memory, tried, carry, key):
         return select_fn(params, obs, memory, tried, key), carry
 
-    return Policy(select=select, init_carry=lambda: (), stochastic=stochastic)
+    return Policy(select=select, init_carry=lambda: (), stochastic=stochastic,
+                  episode_key=episode_key, plan=plan)
+
+
+def _random_trial(key: Array, tried: Array) -> Array:
+    """RE's draw given the tried mask: the uniform rank of trial t = #tried among untried."""
+    t = tried.sum().astype(jnp.int32)
+    return nth_untried(tried, _uniform_rank(key, t, tried.shape[-1]))
 
 
 def random_exploration() -> Policy:
-    """RE: uniform among untried actions at every trial."""
-    return _stateless(lambda params, obs, memory, tried, key: random_untried(key, tried), True)
+    """RE: uniform among untried actions at every trial.
+
+    One key per episode: trial t draws a uniform rank in [0, A - t) from fold_in(key, t) and
+    takes the untried action of that rank, so the T actions are a uniform ordered draw
+    without replacement, made in O(T^2) by ``plan`` (no per-action random numbers).
+    """
+    return _stateless(lambda params, obs, memory, tried, key: _random_trial(key, tried), True,
+                      plan=lambda params, obs, key, num_trials: _random_order(
+                          key, [], obs["prior"].shape[-1], num_trials),
+                      episode_key=True)
 
 
 def learned_then_random() -> Policy:
-    """LPRE: pi0's argmax at the first trial, then uniform among untried actions."""
+    """LPRE: pi0's argmax at the first trial, then uniform among untried actions (as RE)."""
 
     def select(params, obs, memory, tried, key):
         first = ~tried.any()
-        return jnp.where(first, masked_argmax(obs["prior"], tried), random_untried(key, tried))
+        return jnp.where(first, masked_argmax(obs["prior"], tried), _random_trial(key, tried))
 
-    return _stateless(select, True)
+    def plan(params, obs, key, num_trials):
+        prior = obs["prior"]
+        top = masked_argmax(prior, jnp.zeros(prior.shape, bool))
+        return _random_order(key, [top], prior.shape[-1], num_trials)
+
+    return _stateless(select, True, plan=plan, episode_key=True)
+
+
+def _sp_plan(params, obs, key, num_trials):
+    """SP's T actions: the masked argmax repeated, as ``select`` takes them.
+
+    Carries the scores with the chosen actions set to -inf (one select per trial, measured
+    1.6x faster than re-masking with ``tried``); when only -inf is left, the first action not
+    chosen yet, as ``masked_argmax`` does.
+    """
+    prior = obs["prior"]
+    scores = jnp.where(jnp.isnan(prior), -jnp.inf, prior)
+    iota = jnp.arange(prior.shape[-1])
+    actions = []
+    for _ in range(num_trials):
+        best = jnp.argmax(scores).astype(jnp.int32)
+        if actions:
+            best = jnp.where(scores[best] == -jnp.inf, _nth_not_in(actions, jnp.int32(0)), best)
+        actions.append(best.astype(jnp.int32))
+        scores = jnp.where(iota == best, -jnp.inf, scores)
+    return jnp.stack(actions)
 
 
 def sorting_policy() -> Policy:
     """SP (process of elimination, Eq. 2): argmax of pi0(o) over the untried actions."""
     return _stateless(lambda params, obs, memory, tried, key: masked_argmax(obs["prior"], tried),
-                     False)
+                      False, plan=_sp_plan)
 
 
 def eliminating_policy() -> Policy:

@@ -212,3 +212,76 @@ def test_spec_validation():
     spec = EpisodeSpec(num_actions=4)
     np.testing.assert_array_equal(spec.footprint(jnp.int32(2)), [False, False, True, False])
     hash(spec)  # static jit argument
+
+
+def _stepwise_rollout(spec, policy, params, sample, key):
+    """The reference: T calls of ``select`` and ``step`` in a scan (done masking per step)."""
+    from fapl_jax.episode import _trial_keys
+
+    obs = sample["obs"]
+
+    def body(state, k):
+        action, carry = policy.select(params, obs, state.memory, state.tried, state.carry, k)
+        return step(spec, sample["assess"], state, action, carry)
+
+    state = reset(spec, obs, policy.init_carry())
+    return jax.lax.scan(body, state, _trial_keys(policy, key, spec.max_trials))
+
+
+def _no_plan(policy):
+    return policy._replace(plan=None)
+
+
+@pytest.mark.parametrize("memory,wide", [("binary", False), ("normalized", True)])
+def test_rollout_equals_stepwise_reference_for_every_policy(memory, wide):
+    """Live actions, records and the final state are those of step-by-step done masking,
+    with and without the policies' plans."""
+    from tasks.classification import task
+
+    a, n = 8, 256
+    spec = EpisodeSpec(num_actions=a, max_trials=5, memory=memory,
+                       footprint=_neighbour_footprint(a) if wide else None)
+    samples = table_samples(jax.random.PRNGKey(9), n, a, num_passing=2)
+    samples["obs"]["prior"] = jnp.round(samples["obs"]["prior"])  # ties in pi0
+    qf = task.fmp2(a)
+    qp = qf.init(jax.random.PRNGKey(1), jax.tree_util.tree_map(lambda x: x[0], samples["obs"]))
+    cases = {"RE": (policies.random_exploration(), None),
+             "LPRE": (policies.learned_then_random(), None),
+             "SP": (policies.sorting_policy(), None),
+             "SP-k": (policies.eliminating_policy(), None),
+             "FMP-2": (policies.greedy_policy(qf), qp),
+             "eps": (policies.epsilon_greedy_policy(qf), (qp, 0.5))}
+    for name, (policy, params) in cases.items():
+        keys = jax.random.split(jax.random.PRNGKey(3), n)
+        ref = jax.jit(jax.vmap(lambda s, k: _stepwise_rollout(spec, policy, params, s, k)))
+        fast = jax.jit(jax.vmap(lambda s, k: rollout(spec, policy, params, s, k)))
+        generic = jax.jit(jax.vmap(lambda s, k: rollout(spec, _no_plan(policy), params, s, k)))
+        f_ref, r_ref = ref(samples, keys)
+        live = np.asarray(r_ref.live)
+        for f, r in (fast(samples, keys), generic(samples, keys)):
+            np.testing.assert_array_equal(np.asarray(r.action)[live],
+                                          np.asarray(r_ref.action)[live], err_msg=name)
+            for field in ("live", "passed", "reward"):
+                np.testing.assert_array_equal(getattr(r, field), getattr(r_ref, field),
+                                              err_msg=name)
+            np.testing.assert_array_equal(np.asarray(r.cost)[live], np.asarray(r_ref.cost)[live])
+            chex.assert_trees_all_close(f, f_ref, rtol=1e-6, atol=1e-7)
+        assert live.sum() > n and (~live).sum() > 0, name
+
+
+@pytest.mark.parametrize("name", ["RE", "LPRE", "SP"])
+def test_plan_equals_select_with_ties_and_nan(name):
+    """A policy's plan takes exactly the actions its select takes while every trial fails."""
+    from fapl_jax.episode import _planned, _select_failing
+
+    a, n = 7, 512
+    policy = {"RE": policies.random_exploration(), "LPRE": policies.learned_then_random(),
+              "SP": policies.sorting_policy()}[name]
+    spec = EpisodeSpec(num_actions=a, max_trials=a, memory="binary")
+    prior = jnp.round(jax.random.normal(jax.random.PRNGKey(0), (n, a)))
+    prior = prior.at[::3, 2].set(jnp.nan).at[::5].set(jnp.nan)  # NaN here and there / all NaN
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    run = lambda fn: jax.jit(jax.vmap(lambda p, k: fn(spec, policy, None, {"prior": p}, k)[0]))
+    planned, selected = run(_planned)(prior, keys), run(_select_failing)(prior, keys)
+    np.testing.assert_array_equal(planned, selected)
+    np.testing.assert_array_equal(np.sort(np.asarray(planned), 1), np.tile(np.arange(a), (n, 1)))

@@ -164,3 +164,42 @@ def test_stochastic_flags_and_deterministic_policies_ignore_the_key(no_pass_samp
         _, r1 = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(10))
         _, r2 = run_batch(SPEC, policy, params, no_pass_samples, jax.random.PRNGKey(11))
         np.testing.assert_array_equal(r1.action, r2.action)
+
+
+def test_nan_scores_never_pick_a_tried_action():
+    """With a NaN anywhere in Q or pi0, the argmax still takes an untried action."""
+    nan = jnp.nan
+    tb = jax.jit(policies.masked_argmax_tiebreak)
+    tried = jnp.array([True, False, False, False])
+    assert int(tb(jnp.array([nan, 1.0, 3.0, 2.0]), jnp.zeros(4), tried)) == 2
+    assert int(tb(jnp.array([1.0, nan, 0.0, 0.5]), jnp.zeros(4), tried)) == 3
+    for q in (jnp.full(4, nan), jnp.array([9.0, nan, nan, nan])):
+        a = int(tb(q, jnp.array([5.0, 1.0, nan, 2.0]), tried))
+        assert a == 3, a  # Q says nothing: pi0's best untried, NaN ranked last
+        assert int(tb(q, jnp.full(4, nan), tried)) == 1  # nothing at all: first untried
+    am = jax.jit(policies.masked_argmax)
+    assert int(am(jnp.array([nan, nan, 1.0, nan]), tried)) == 2
+    assert int(am(jnp.full(4, nan), tried)) == 1
+    assert int(am(jnp.array([5.0, -jnp.inf, -jnp.inf, -jnp.inf]), tried)) == 1
+    assert int(am(jnp.full(4, nan), jnp.ones(4, bool))) in range(4)
+
+
+def test_a_nan_q_network_does_not_repeat_actions(no_pass_samples):
+    """A Q-network that returns NaN everywhere (a diverged head) still tries T distinct
+    actions: pi0's order, as SP."""
+    nan_qf = policies.QFunction(apply=lambda p, obs, m, first, c: (jnp.full((A,), jnp.nan), c),
+                                init_carry=lambda: (), init=lambda k, obs: {})
+    _, rec = run_batch(SPEC, policies.greedy_policy(nan_qf), {}, no_pass_samples,
+                       jax.random.PRNGKey(0))
+    _, rec_sp = run_batch(SPEC, SP, None, no_pass_samples, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(rec.action, rec_sp.action)
+
+
+def test_lpre_after_the_first_trial_is_uniform(no_pass_samples):
+    """LPRE's second action is uniform over the A - 1 actions pi0 did not rank first."""
+    _, rec = run_batch(SPEC, LPRE, None, no_pass_samples, jax.random.PRNGKey(12))
+    actions = np.asarray(rec.action)
+    second_rel = (actions[:, 1] - actions[:, 0]) % A  # 1..A-1, uniform
+    counts = np.bincount(second_rel, minlength=A)
+    assert counts[0] == 0
+    assert np.abs(counts[1:] - N / (A - 1)).max() < 4 * np.sqrt(N / (A - 1)), counts
