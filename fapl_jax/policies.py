@@ -52,14 +52,17 @@ def random_untried(key: Array, tried: Array) -> Array:
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
 
 
-def _uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
-    """Trial t's draw of RE/LPRE: uniform in [0, A - t) from ``fold_in(key, t)``.
+def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
+    """Trial t's draw of RE/LPRE: uniform in [0, A - t) from 64 bits of ``fold_in(key, t)``.
 
-    jax.random.randint reduces 64 random bits modulo A - t: uniform up to a bias below
-    (A - t) / 2^64. t: [] int32 -> [] int32.
+    The bits are reduced modulo n = A - t as ``jax.random.randint`` does (hi * 2^32 + lo mod
+    n in 32-bit steps): uniform up to a bias below n / 2^64, for n <= 2^16 (beyond, the
+    32-bit products wrap, as in randint). One threefry block per trial. t: [] int -> [] int32.
     """
-    n = jnp.maximum(num_actions - t, 1)
-    return jax.random.randint(jax.random.fold_in(key, t), (), 0, n, jnp.int32)
+    n = jnp.maximum(num_actions - t, 1).astype(jnp.uint32)
+    hi, lo = jax.random.bits(jax.random.fold_in(key, t), (2,), jnp.uint32)
+    mult = jax.lax.rem(jnp.uint32(1 << 16) % n * (jnp.uint32(1 << 16) % n), n)  # 2^32 mod n
+    return jax.lax.rem(hi % n * mult + lo % n, n).astype(jnp.int32)
 
 
 def nth_untried(tried: Array, rank: Array) -> Array:
@@ -82,7 +85,7 @@ def _random_order(key: Array, first: list[Array], num_actions: int, num_trials: 
     """``first`` then uniform draws without replacement: [num_trials] int32 (plan of RE/LPRE)."""
     chosen = list(first)
     for t in range(len(first), num_trials):
-        rank = _uniform_rank(key, jnp.int32(t), num_actions)
+        rank = uniform_rank(key, jnp.int32(t), num_actions)
         chosen.append(_nth_not_in(chosen, rank).astype(jnp.int32))
     return jnp.stack(chosen)
 
@@ -99,7 +102,7 @@ def _stateless(select_fn: Callable[..., Array], stochastic: bool,
 def _random_trial(key: Array, tried: Array) -> Array:
     """RE's draw given the tried mask: the uniform rank of trial t = #tried among untried."""
     t = tried.sum().astype(jnp.int32)
-    return nth_untried(tried, _uniform_rank(key, t, tried.shape[-1]))
+    return nth_untried(tried, uniform_rank(key, t, tried.shape[-1]))
 
 
 def random_exploration() -> Policy:
@@ -130,15 +133,43 @@ def learned_then_random() -> Policy:
     return _stateless(select, True, plan=plan, episode_key=True)
 
 
-def _sp_plan(params, obs, key, num_trials):
-    """SP's T actions: the masked argmax repeated, as ``select`` takes them.
+def stable_top_k(scores: Array, k: int) -> Array:
+    """Indices of the k largest scores, ties in index order (as repeated argmax). [A] -> [k].
 
-    Carries the scores with the chosen actions set to -inf (one select per trial, measured
-    1.6x faster than re-masking with ``tried``); when only -inf is left, the first action not
-    chosen yet, as ``masked_argmax`` does.
+    XLA CPU's top_k does not keep equal scores in index order, so: the k-th largest value v
+    from top_k; every score above v is in (fewer than k of them); the rest are the lowest
+    indices scoring exactly v (a second top_k, on -index where the score is v); then a
+    stable sort of the k pairs by (-score, index). No NaN in ``scores``.
+    """
+    values, index = jax.lax.top_k(scores, k)
+    v = values[-1]
+    iota = jnp.arange(scores.shape[-1])
+    at_v = jax.lax.top_k(jnp.where(scores == v, -iota.astype(jnp.float32), -jnp.inf), k)[1]
+    above = values > v
+    n_above = above.sum()
+    slot = jnp.arange(k)
+    # Slots 0..n_above-1 take the ones above v (top_k lists them first), the rest at_v[0..].
+    pick = jnp.where(slot < n_above, index, at_v[jnp.maximum(slot - n_above, 0)])
+    keys = jnp.where(slot < n_above, -values, -v)
+    return jax.lax.sort((keys, pick.astype(jnp.int32)), num_keys=2)[1]
+
+
+SP_TOPK_FROM = 128  # from this many actions on, SP's plan is one lax.top_k (see _sp_plan)
+
+
+def _sp_plan(params, obs, key, num_trials):
+    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN ranked last.
+
+    Up to SP_TOPK_FROM actions: the argmax repeated on scores with the chosen actions set to
+    -inf (when only -inf is left, the first action not chosen yet, as ``masked_argmax``).
+    From there on: ``lax.top_k`` once (stable: equal scores in index order), which beats T
+    argmaxes over long rows on XLA CPU (benchmarks/episodes.py). NaN -> -inf and -0 -> +0
+    first, so both orders are exactly the argmax's.
     """
     prior = obs["prior"]
-    scores = jnp.where(jnp.isnan(prior), -jnp.inf, prior)
+    scores = jnp.where(jnp.isnan(prior), -jnp.inf, prior) + 0.0
+    if prior.shape[-1] >= SP_TOPK_FROM:
+        return stable_top_k(scores, num_trials)
     iota = jnp.arange(prior.shape[-1])
     actions = []
     for _ in range(num_trials):

@@ -269,12 +269,13 @@ def test_rollout_equals_stepwise_reference_for_every_policy(memory, wide):
         assert live.sum() > n and (~live).sum() > 0, name
 
 
-@pytest.mark.parametrize("name", ["RE", "LPRE", "SP"])
-def test_plan_equals_select_with_ties_and_nan(name):
-    """A policy's plan takes exactly the actions its select takes while every trial fails."""
+@pytest.mark.parametrize("name,a", [("RE", 7), ("LPRE", 7), ("SP", 7), ("SP", 130)])
+def test_plan_equals_select_with_ties_and_nan(name, a):
+    """A policy's plan takes exactly the actions its select takes while every trial fails
+    (pi0 with ties, -0.0 and NaN; SP at 130 actions uses lax.top_k)."""
     from fapl_jax.episode import _planned, _select_failing
 
-    a, n = 7, 512
+    n = 512 if a < 100 else 64
     policy = {"RE": policies.random_exploration(), "LPRE": policies.learned_then_random(),
               "SP": policies.sorting_policy()}[name]
     spec = EpisodeSpec(num_actions=a, max_trials=a, memory="binary")
