@@ -131,8 +131,9 @@ def _select_failing(spec: EpisodeSpec, policy: Policy, params: Any, obs: dict,
 
     A trial is live only if all earlier trials failed, so this fixes every live action.
     Returns actions [T], memories [T+1, A] and tried [T+1, A] (index k = after k failures)
-    and the carries [T+1, ...] (index k = after k trials). Unrolled for small T, so XLA
-    drops what the policy does not read (e.g. SP never reads the memory).
+    and the carries [T+1, ...] (index k = after k trials). A scan, not unrolled: unrolled,
+    a network policy is compiled T times over (compile dominates the evaluation commands);
+    plans are where unrolling pays.
     """
     m0, tried0, carry0 = (init_memory(spec.memory, obs["prior"]),
                           jnp.zeros((spec.num_actions,), bool), policy.init_carry())
@@ -145,9 +146,7 @@ def _select_failing(spec: EpisodeSpec, policy: Policy, params: Any, obs: dict,
         return (memory, tried, carry), (action.astype(jnp.int32), memory, tried, carry)
 
     keys = _trial_keys(policy, key, spec.max_trials)
-    unroll = spec.max_trials if spec.max_trials <= 8 else 1
-    _, (actions, mems, trieds, carries) = jax.lax.scan(body, (m0, tried0, carry0), keys,
-                                                       unroll=unroll)
+    _, (actions, mems, trieds, carries) = jax.lax.scan(body, (m0, tried0, carry0), keys)
     first = lambda x0, xs: jnp.concatenate([x0[None], xs])
     return (actions, first(m0, mems), first(tried0, trieds),
             jax.tree_util.tree_map(first, carry0, carries))

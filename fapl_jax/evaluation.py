@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fapl_jax.episode import Policy, batch_rollout
+from fapl_jax.episode import Policy, rollout
 from fapl_jax.metrics import summarize
 from fapl_jax.spec import EpisodeSpec
 
@@ -23,29 +23,62 @@ class Method(NamedTuple):
     num_seeds: int
 
 
-def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
-                key: jax.Array) -> dict[str, dict]:
-    """Roll out every method on every sample, vmapped over samples and seeds, in one jit.
+PAD_TO = 256  # samples are padded to a multiple of this: sets of similar size share a compile
+_LAST_COMPILED: list = []  # [(signature, jitted run_all)] of the last evaluation compiled
 
-    Returns per method ``{"passed", "trials", "cost"}`` arrays [S, N] and ``"actions"`` [S, N, T].
-    """
-    names = sorted(methods)
-    keys = dict(zip(names, jax.random.split(key, len(names))))
 
-    def run_all(params_by_name, samples):
+def _signature(spec: EpisodeSpec, methods: dict[str, Method]) -> tuple:
+    """What the traced evaluation depends on besides array shapes (policies by identity)."""
+    return (spec, tuple((n, id(m.policy), m.per_seed, m.num_seeds)
+                        for n, m in sorted(methods.items())))
+
+
+def _compiled_run_all(spec: EpisodeSpec, methods: dict[str, Method]):
+    """jit(run_all) for these methods, reused while the same policy objects come back (e.g.
+    the sequences of one localization k); holds the policies so their ids stay theirs."""
+    sig = _signature(spec, methods)
+    if _LAST_COMPILED and _LAST_COMPILED[0][0] == sig:
+        return _LAST_COMPILED[0][1]
+    policies = {n: methods[n] for n in sorted(methods)}
+
+    def run_all(params_by_name, samples, keys_by_name):
         out = {}
-        for name in names:
-            m = methods[name]
-            seed_keys = jax.random.split(keys[name], m.num_seeds)
-            fn = lambda p, k, m=m: batch_rollout(spec, m.policy, p, samples, k)
-            final, rec = jax.vmap(fn, in_axes=(0 if m.per_seed else None, 0))(
-                params_by_name[name], seed_keys)
+        for name, m in policies.items():
+            def one_seed(p, keys, m=m):
+                return jax.vmap(lambda s, k: rollout(spec, m.policy, p, s, k))(samples, keys)
+
+            final, rec = jax.vmap(one_seed, in_axes=(0 if m.per_seed else None, 0))(
+                params_by_name[name], keys_by_name[name])
             out[name] = {"passed": final.passed, "trials": final.t, "cost": final.cost,
                          "actions": jnp.where(rec.live, rec.action, -1)}
         return out
 
-    params = {n: methods[n].params for n in names}
-    return jax.tree_util.tree_map(np.asarray, jax.jit(run_all)(params, samples))
+    jitted = jax.jit(run_all)
+    _LAST_COMPILED[:] = [(sig, jitted, policies)]
+    return jitted
+
+
+def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
+                key: jax.Array) -> dict[str, dict]:
+    """Roll out every method on every sample, vmapped over samples and seeds, in one jit.
+
+    Sample keys are those of ``batch_rollout`` (per method a key, per seed a key, split into
+    one per sample); samples are padded (wrapping around) to a multiple of PAD_TO so that
+    sets of similar size reuse one compiled function, and the padding is cut off again.
+    Returns per method ``{"passed", "trials", "cost"}`` arrays [S, N] and ``"actions"`` [S, N, T].
+    """
+    names = sorted(methods)
+    n = jax.tree_util.tree_leaves(samples)[0].shape[0]
+    size = -(-n // PAD_TO) * PAD_TO
+    wrap = np.arange(size) % n
+    keys = {}
+    for name, k in zip(names, jax.random.split(key, len(names))):
+        seed_keys = jax.random.split(k, methods[name].num_seeds)
+        keys[name] = jax.vmap(lambda sk: jax.random.split(sk, n)[wrap])(seed_keys)
+    padded = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[wrap], samples)
+    params = {n_: methods[n_].params for n_ in names}
+    out = _compiled_run_all(spec, methods)(params, padded, keys)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :n], out)
 
 
 def summarize_methods(rollouts: dict[str, dict], key: jax.Array) -> dict[str, dict]:

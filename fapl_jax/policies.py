@@ -11,6 +11,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.extend.random import threefry_2x32
 
 from fapl_jax.episode import Policy
 
@@ -52,15 +53,23 @@ def random_untried(key: Array, tried: Array) -> Array:
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
 
 
-def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
-    """Trial t's draw of RE/LPRE: uniform in [0, A - t) from 64 bits of ``fold_in(key, t)``.
+_RANK_STREAM = 0x52414E4B  # second threefry counter word of RE/LPRE's ranks ("RANK")
 
-    The bits are reduced modulo n = A - t as ``jax.random.randint`` does (hi * 2^32 + lo mod
-    n in 32-bit steps): uniform up to a bias below n / 2^64, for n <= 2^16 (beyond, the
-    32-bit products wrap, as in randint). One threefry block per trial. t: [] int -> [] int32.
+
+def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
+    """Trial t's draw of RE/LPRE: uniform in [0, A - t).
+
+    64 bits = one threefry-2x32 block of the episode key at counter (t, _RANK_STREAM)
+    (counter mode: trial t's bits do not depend on the others), reduced modulo n = A - t as
+    ``jax.random.randint`` does (hi * 2^32 + lo mod n in 32-bit steps): uniform up to a bias
+    below n / 2^64, for n <= 2^16 (beyond, the 32-bit products wrap, as in randint).
+    key: a raw uint32 [2] key or a typed key; t: [] int -> [] int32.
     """
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
     n = jnp.maximum(num_actions - t, 1).astype(jnp.uint32)
-    hi, lo = jax.random.bits(jax.random.fold_in(key, t), (2,), jnp.uint32)
+    count = jnp.stack([jnp.asarray(t).astype(jnp.uint32), jnp.uint32(_RANK_STREAM)])
+    hi, lo = threefry_2x32(key.astype(jnp.uint32), count)
     mult = jax.lax.rem(jnp.uint32(1 << 16) % n * (jnp.uint32(1 << 16) % n), n)  # 2^32 mod n
     return jax.lax.rem(hi % n * mult + lo % n, n).astype(jnp.int32)
 

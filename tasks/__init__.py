@@ -85,6 +85,10 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--task")
     known, _ = pre.parse_known_args(argv)
+    if kind == "evaluate" and known.task == "all":  # every task's tables (tasks/all_tasks.py)
+        from tasks.all_tasks import main
+
+        return main(argv)
     parser = _parser(kind, doc, seed_help, bool(known.task))
     args = None
     try:

@@ -120,3 +120,28 @@ def test_format_table_keeps_columns_aligned_at_100_percent():
     lines = evaluation.format_table(s, ["A", "B"], with_pc=True).splitlines()
     assert len({len(line) for line in lines}) == 1, lines  # header, rule and rows line up
     assert "[100.00, 100.00]" in lines[2] and "nan" not in lines[3]
+
+
+def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
+    """Sample sets of different sizes give exactly batch_rollout's episodes (padding cut off),
+    and the same policy objects reuse one compiled evaluation across them."""
+    from fapl_jax.episode import batch_rollout
+
+    a = 8
+    spec = EpisodeSpec(num_actions=a, memory="binary")
+    methods = {"LPRE": evaluation.Method(policies.learned_then_random(), None, False, 2),
+               "SP": evaluation.Method(policies.sorting_policy(), None, False, 1)}
+    key = jax.random.PRNGKey(5)
+    compiled = []
+    for n in (300, 270):
+        samples = table_samples(jax.random.PRNGKey(n), n, a, 2, 1.0)
+        out = evaluation.run_methods(spec, methods, samples, key)
+        compiled.append(evaluation._LAST_COMPILED[0][1])
+        k_lpre, _ = jax.random.split(key, 2)  # names sorted: LPRE, SP
+        for s, seed_key in enumerate(jax.random.split(k_lpre, 2)):
+            final, rec = batch_rollout(spec, methods["LPRE"].policy, None, samples, seed_key)
+            np.testing.assert_array_equal(out["LPRE"]["trials"][s], final.t)
+            np.testing.assert_array_equal(out["LPRE"]["actions"][s],
+                                          np.where(rec.live, rec.action, -1))
+        chex.assert_shape(out["SP"]["passed"], (1, n))
+    assert compiled[0] is compiled[1]

@@ -1,0 +1,115 @@
+"""``python evaluate.py --task all``: every table of the paper from the shipped artifacts.
+
+Runs ``evaluate.py --task NAME --seed S --out OUT/NAME`` for classification (Table I),
+reorientation (Table III) and localization (Tables V/VI, k = 5/9/15) in one process (one
+import, shared compiles), each exactly as its own command would run (same parser, defaults
+and checks), with its full output in OUT/NAME/evaluate.log; then prints one screen: tsr/%
+and tns (and 100/pc) of every method beside the paper's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+import time
+from pathlib import Path
+
+from fapl_jax.errors import UserError
+
+TASK_ORDER = ("classification", "reorientation", "localization")
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="evaluate.py --task all",
+                                description=__doc__.strip().splitlines()[0])
+    p.add_argument("--task", required=True, choices=["all"])
+    p.add_argument("--seed", type=int, default=0,
+                   help="PRNG seed of RE/LPRE and the bootstrap, as each task's --seed "
+                        "(default: %(default)s)")
+    p.add_argument("--out", default="runs/all", help="one folder per task with results.json "
+                                                     "and evaluate.log (default: %(default)s)")
+    return p.parse_args(argv)
+
+
+def _run_task(name: str, seed: int, out: Path) -> tuple[dict, float]:
+    """``evaluate.py --task name`` in this process; its output to out/name/evaluate.log."""
+    from tasks import run_command
+
+    folder = out / name
+    log = io.StringIO()
+    started = time.perf_counter()
+    with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        code = run_command("evaluate", f"evaluate {name}", "seed",
+                           ["--task", name, "--seed", str(seed), "--out", str(folder)])
+    seconds = time.perf_counter() - started
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "evaluate.log").write_text(log.getvalue())
+    if code != 0:
+        last = log.getvalue().strip().splitlines()[-1:] or [""]
+        raise UserError(f"--task all: evaluating {name} failed ({last[0]}); see "
+                        f"{folder / 'evaluate.log'}")
+    return json.loads((folder / "results.json").read_text()), seconds
+
+
+def _cell(tsr: float, tns: float, pc: float | None = None) -> str:
+    return f"{100 * tsr:6.2f} {tns:4.2f}" + ("" if pc is None else f" {pc:5.2f}")
+
+
+def _paper(values: tuple | None, idx: tuple[int, ...]) -> str:
+    return "" if values is None else " / ".join(f"{values[i]:g}" for i in idx)
+
+
+def summary_lines(results: dict[str, dict], seconds: dict[str, float]) -> list[str]:
+    """The one-screen summary of the three tasks' results.json beside the paper."""
+    from tasks.classification.cli import PAPER_TABLE_I
+    from tasks.localization.cli import PAPER
+    from tasks.reorientation.cli import PAPER_TABLE_III
+
+    lines = []
+    c = results["classification"]
+    lines += [f"Classification ({c['split']}, {c['num_samples']} samples, {c['num_actions']} "
+              f"actions; {seconds['classification']:.0f} s)   tsr/%   tns   | paper tsr / tns"]
+    for name, s in c["methods"].items():
+        lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'])}   | "
+                     f"{_paper(PAPER_TABLE_I.get(name), (0, 1))}")
+    r = results["reorientation"]
+    lines += [f"Reorientation ({r['num_samples']} test samples; "
+              f"{seconds['reorientation']:.0f} s)   tsr/%   tns 100/pc | paper tsr / 100/pc / tns"]
+    for name, s in r["methods"].items():
+        lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'], s['pc_inv'])} | "
+                     f"{_paper(PAPER_TABLE_III.get(name), (0, 1, 2))}")
+    loc = results["localization"]
+    ks = sorted(loc["k"], key=int)
+    lines += [f"Localization (avg of the sequences; {seconds['localization']:.0f} s)  "
+              + "   ".join(f"k={k}: tsr/% tns" for k in ks) + " | paper tsr / tns per k"]
+    names = list(loc["k"][ks[-1]]["average"]["methods"])
+    for name in names:
+        cells, paper = [], []
+        for k in ks:
+            m = loc["k"][k]["average"]["methods"].get(name)
+            cells.append(_cell(m["tsr"], m["tns"]) if m else " " * 11)
+            paper.append(_paper(PAPER.get(int(k), {}).get(name), (3, 7)) or "-")
+        lines.append(f"  {name:<8} " + "      ".join(cells) + " | " + ", ".join(paper))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    out = Path(args.out)
+    results, seconds = {}, {}
+    started = time.perf_counter()
+    try:
+        for name in TASK_ORDER:
+            results[name], seconds[name] = _run_task(name, args.seed, out)
+            print(f"{name}: {seconds[name]:.1f} s, full output in {out / name / 'evaluate.log'}",
+                  flush=True)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(summary_lines(results, seconds)))
+    print(f"all tables re-evaluated in {time.perf_counter() - started:.0f} s; "
+          f"results.json per task in {out}/")
+    return 0
