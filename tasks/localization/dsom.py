@@ -103,13 +103,11 @@ def decode_png(raw: bytes, path: Path) -> np.ndarray:
         with Image.open(io.BytesIO(raw)) as im:
             im.load()
             mode = im.mode
-            if mode in ("L", "P", "1", "LA", "RGB", "RGBA"):
-                if mode == "L":
-                    return np.asarray(im, np.uint8)
-                if mode == "LA":
-                    return np.asarray(im, np.uint8)[..., 0]
-                if mode == "1":
-                    return np.asarray(im.convert("L"), np.uint8)
+            if mode in ("L", "1"):
+                return np.asarray(im.convert("L"), np.uint8)
+            if mode == "LA":
+                return np.asarray(im, np.uint8)[..., 0]
+            if mode in ("P", "RGB", "RGBA"):
                 return np.asarray(im.convert("RGB"), np.uint8)[..., 2]
     except Exception as exc:
         raise UserError(f"{path}: not a readable PNG ({type(exc).__name__}); {LAYOUT}")
