@@ -16,7 +16,7 @@ SHIPPED = ROOT / "data" / "localization"
 TINY_SENSOR = (0.0, 2 * np.pi / 90, 90, 20.0)  # 90 beams, 20 native px = 10 cells
 
 
-def _run(args, timeout=600):
+def _run(args, timeout=1500):  # generous: a loaded 2-core machine runs these 10x slower
     res = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
                          timeout=timeout)
     assert res.returncode == 0, res.stderr[-2000:]
