@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 from fapl_jax.cli_checks import show_defaults
 from fapl_jax.errors import UserError
@@ -108,17 +109,21 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(_interrupted(kind, args), file=sys.stderr)
+    except KeyboardInterrupt as exc:  # the training driver's TrainingStopped says what it kept
+        print(_interrupted(kind, args, str(exc)), file=sys.stderr)
         return 130
     return 0
 
 
-def _interrupted(kind: str, args: argparse.Namespace | None) -> str:
+def _interrupted(kind: str, args: argparse.Namespace | None, kept: str = "") -> str:
+    """The one line printed on Ctrl-C: what was kept, and how to go on."""
     from fapl_jax.artifacts import staging_dir
 
     out = getattr(args, "final_out", None)
     if kind != "train" or out is None:
         return "interrupted: nothing was written after the last message above"
-    return (f"interrupted: {out} is unchanged; the finished parts are kept in "
-            f"{staging_dir(out)} and the same command continues from them")
+    again = "rerun the same command" + (
+        " with --resume" if hasattr(args, "resume") and not args.resume else "")
+    state = "is unchanged" if Path(out).exists() else "was not created"
+    return (f"interrupted: {kept + '; ' if kept else ''}{out} {state}; the finished parts "
+            f"are kept in {staging_dir(out)}: {again} to continue from them")

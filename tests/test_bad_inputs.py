@@ -238,3 +238,32 @@ def test_together_and_case_index():
     cli_checks.case_index(None, 0, "x")
     with pytest.raises(UserError, match=r"--case -1: x hold 5 samples; use 0..4"):
         cli_checks.case_index(-1, 5, "x")
+
+
+def test_table_mismatch_is_refused_or_with_the_flag_a_warning(tmp_path, capsys):
+    import argparse
+
+    from tasks.reorientation import cli
+
+    _setup(tmp_path)
+    args = argparse.Namespace(tables=str(tmp_path / "tables"), checkpoints=str(
+        DATA / "reorientation" / "checkpoints"), case=None, plot=None, allow_table_mismatch=False)
+    with pytest.raises(UserError, match="not the table"):
+        cli.check_evaluate_args(args)
+    args.allow_table_mismatch = True
+    cli.check_evaluate_args(args)
+    assert capsys.readouterr().err.startswith("warning: --tables")
+    args.tables = str(DATA / "reorientation" / "tables")  # the shipped pair matches
+    args.allow_table_mismatch = False
+    cli.check_evaluate_args(args)
+
+
+@pytest.mark.parametrize("task,flag,default", [("classification", "--num-updates", "3000"),
+                                               ("localization", "--k", "15"),
+                                               ("reorientation", "--pi0-epochs", "8")])
+def test_task_help_lists_its_flags_with_defaults(task, flag, default):
+    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), "--task", task, "--help"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    text = " ".join(proc.stdout.split())
+    assert flag in text and f"(default: {default})" in text.split(flag, 2)[-1][:200], text
