@@ -162,3 +162,10 @@ def show_defaults(parser: argparse.ArgumentParser) -> None:
             continue
         if "default" not in (action.help or ""):
             action.help = ((action.help or "") + " (default: %(default)s)").strip()
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors (unknown flag, bad int, bad choice) are one line, exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")

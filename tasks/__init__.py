@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from fapl_jax.cli_checks import show_defaults
+from fapl_jax.cli_checks import OneLineParser, show_defaults
 from fapl_jax.errors import UserError
 
 TASKS = {
@@ -32,7 +32,7 @@ def _task_usages(kind: str) -> str:
 
 
 def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=doc.strip().splitlines()[0],
+    parser = OneLineParser(description=doc.strip().splitlines()[0],
                                      epilog=None if with_task else _task_usages(kind),
 )
     parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")

@@ -82,6 +82,8 @@ CASES = [
                                           "{tmp}/val.npz", "--out", "{tmp}/o"],
      ["--test-logits", "val.npz", "not found"]),
     ("unknown-task", T + ["--task", "juggling"], ["juggling", "classification"]),
+    ("not-an-int", T + ["--task", "classification", "--seeds", "three"],
+     ["--seeds", "invalid int", "--help"]),
     # reorientation
     ("reo-train-missing-tables", T + ["--task", "reorientation", "--tables", "{tmp}/gone",
                                       "--out", "{tmp}/o"], ["--tables", "gone", "missing"]),
@@ -129,6 +131,7 @@ CASES = [
     ("gen-zero-samples", GEN + ["--split", "train", "--num-samples", "0"],
      ["--num-samples 0", ">= 1"]),
     ("gen-zero-workers", GEN + ["--split", "train", "--workers", "0"], ["--workers 0"]),
+    ("gen-unknown-split", GEN + ["--split", "val"], ["--split", "'val'", "train"]),
     ("gen-out-is-file", GEN + ["--split", "test", "--out", "{tmp}/afile"], ["--out", "afile"]),
     ("gen-missing-objects", GEN + ["--split", "test", "--objects", "{tmp}/meshes"],
      ["--objects", "meshes", "missing"]),

@@ -44,7 +44,9 @@ SPLIT_ID = {"train": 0, "test": 1}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.generate", description=__doc__.split("\n\n")[0])
+    from fapl_jax.cli_checks import OneLineParser, show_defaults
+
+    p = OneLineParser(prog="python -m tasks.reorientation.generate", description=__doc__.split("\n\n")[0])
     p.add_argument("--split", choices=sorted(SPLIT_ID), required=True)
     p.add_argument("--num-samples", type=int, default=None, help="default: 3048 train, 207 test (paper sizes)")
     p.add_argument("--seed", type=int, default=0)
@@ -63,7 +65,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-merge", action="store_true", help="only write shards")
     p.add_argument("--merge-partial", action="store_true", help="merge the shards that exist, even if some are missing")
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (for tests)")
-    from fapl_jax.cli_checks import show_defaults
 
     show_defaults(p)
     a = p.parse_args(argv)

@@ -160,7 +160,9 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.inspect", description=__doc__.split("\n\n")[0])
+    from fapl_jax.cli_checks import OneLineParser, show_defaults
+
+    p = OneLineParser(prog="python -m tasks.reorientation.inspect", description=__doc__.split("\n\n")[0])
     p.add_argument("--split", choices=["train", "test"], default="test")
     p.add_argument("--tables", default="data/reorientation/tables", help="folder with <split>.npz + manifest.json")
     p.add_argument("--file", default=None, help="a table or shard .npz to read instead of --tables/--split")
@@ -174,7 +176,6 @@ def main(argv=None) -> int:
                         ".gif, or a strip of frames for a .png path (needs <split>.plans.npz beside the table)")
     p.add_argument("--objects", default=None,
                    help="folder of .obj/.stl meshes the table was made with (default: the 21 built-in)")
-    from fapl_jax.cli_checks import show_defaults
 
     show_defaults(p)
     a = p.parse_args(argv)

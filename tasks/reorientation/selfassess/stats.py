@@ -93,7 +93,9 @@ def main(argv=None) -> int:
     import sys
 
     from .tables import TableError, load_split
-    p = argparse.ArgumentParser(prog="python -m tasks.reorientation.stats",
+    from fapl_jax.cli_checks import OneLineParser, show_defaults
+
+    p = OneLineParser(prog="python -m tasks.reorientation.stats",
                                 description="Print each split's statistics (pass rates, neighbour "
                                             "agreement, costs) as JSON.")
     p.add_argument("--tables", default="data/reorientation/tables",
@@ -101,7 +103,6 @@ def main(argv=None) -> int:
     p.add_argument("--split", action="append", choices=["train", "test"], default=None,
                    help="split to summarize (repeatable; default: every split in the manifest)")
     p.add_argument("--seed", type=int, default=0, help="unused (the statistics are exact); kept for CLI uniformity")
-    from fapl_jax.cli_checks import show_defaults
 
     show_defaults(p)
     a = p.parse_args(argv)
