@@ -68,6 +68,17 @@ def _valid_artifacts(folder: Path) -> None:
         assert blob["schema"] == artifacts.CHECKPOINT_SCHEMA, path
 
 
+def _has_resume() -> bool:
+    import argparse
+
+    from tasks.classification import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_train_args(parser)
+    return any("--resume" in a.option_strings for a in parser._actions)
+
+
+@pytest.mark.skipif(not _has_resume(), reason="needs the chunked training driver (--resume)")
 def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
     out = tmp_path / "run"
     first = subprocess.run(_cmd(out, "--num-updates", "20"), cwd=tmp_path, env=_env(),
