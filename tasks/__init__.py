@@ -33,8 +33,7 @@ def _task_usages(kind: str) -> str:
 
 def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.ArgumentParser:
     parser = OneLineParser(description=doc.strip().splitlines()[0],
-                                     epilog=None if with_task else _task_usages(kind),
-)
+                           epilog=None if with_task else _task_usages(kind))
     parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
     parser.add_argument("--seed", type=int, default=0, help=seed_help)
     parser.add_argument("--force", action="store_true",
