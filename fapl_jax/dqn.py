@@ -17,7 +17,7 @@ it can deadlock on CPU (jaxlib 0.10.x; see ``fapl_jax.batching``).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -111,6 +111,97 @@ def _empty_buffer(cfg: DQNConfig, t_max: int) -> dict:
             "reward": jnp.zeros((c, t_max), jnp.float32)}
 
 
+class TrainState(NamedTuple):
+    """Everything one seed's DQN carries between updates (a checkpoint holds exactly this)."""
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: dict
+    key: Array
+    step: Array  # [] int32, updates done
+
+
+def make_init(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig,
+              init_params: Callable[[Array], Any] | None = None):
+    """``init(key, samples) -> TrainState`` of one seed (vmap it over seed keys).
+
+    The parameter init runs through ``unbatched``: per seed under vmap (the LAPACK rule).
+    """
+    tx = make_optimizer(cfg)
+
+    def init(key, samples):
+        first = jax.tree_util.tree_map(lambda x: x[0], samples)
+        key, k_init = jax.random.split(key)
+        fn = (lambda k, obs: init_params(k)) if init_params else qf.init
+        params = unbatched(fn)(k_init, first["obs"])
+        return TrainState(params, params, tx.init(params), _empty_buffer(cfg, spec.max_trials),
+                          key, jnp.zeros((), jnp.int32))
+
+    return init
+
+
+def make_update(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig,
+                progress: Callable[[Array], None] | None = None):
+    """``update(state, samples) -> (state, metrics)``: one collect + replay + SGD step.
+
+    metrics: loss (TD loss of the minibatch), success (of the collected episodes), epsilon.
+    """
+    tx = make_optimizer(cfg)
+    collect = epsilon_greedy_policy(qf)
+    t_max, e, b = spec.max_trials, cfg.episodes_per_update, cfg.batch_episodes
+    eps_steps = max(1, int(cfg.eps_decay_fraction * cfg.num_updates))
+
+    def update(state: TrainState, samples):
+        n = jax.tree_util.tree_leaves(samples)[0].shape[0]
+
+        def loss_fn(params, target_params, batch):
+            sub = jax.tree_util.tree_map(lambda x: x[batch["sample"]], samples)
+            total, count = jax.vmap(
+                lambda s, ep: episode_td_loss(spec, qf, cfg, params, target_params, s, ep)
+            )(sub, batch)
+            return total.sum() / jnp.maximum(count.sum(), 1.0)
+
+        params, target_params, opt_state, buffer, key, i = state
+        key, k_idx, k_roll, k_batch = jax.random.split(key, 4)
+        frac = jnp.minimum(i / eps_steps, 1.0)
+        epsilon = cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+        idx = jax.random.randint(k_idx, (e,), 0, n)
+        batch_samples = jax.tree_util.tree_map(lambda x: x[idx], samples)
+        final, rec = batch_rollout(spec, collect, (params, epsilon), batch_samples, k_roll)
+        new = {"sample": idx, "action": rec.action, "live": rec.live, "passed": rec.passed,
+               "reward": rec.reward}
+        ptr = (i * e) % cfg.buffer_episodes
+        buffer = jax.tree_util.tree_map(
+            lambda buf, x: jax.lax.dynamic_update_slice_in_dim(buf, x, ptr, axis=0),
+            buffer, new)
+        size = jnp.minimum((i + 1) * e, cfg.buffer_episodes)
+        pick = jax.random.randint(k_batch, (b,), 0, size)
+        batch = jax.tree_util.tree_map(lambda x: x[pick], buffer)
+        loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        target_params = optax.periodic_update(params, target_params, i + 1,
+                                              cfg.target_update_every)
+        if progress is not None and cfg.progress_every > 0:
+            jax.lax.cond((i + 1) % cfg.progress_every == 0,
+                         lambda: jax.debug.callback(progress, i + 1), lambda: None)
+        metrics = {"loss": loss, "success": final.passed.mean(), "epsilon": epsilon}
+        return TrainState(params, target_params, opt_state, buffer, key, i + 1), metrics
+
+    return update
+
+
+def make_chunk(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig, num_updates: int):
+    """``chunk(state, samples) -> (state, metrics [num_updates])``: updates as one lax.scan."""
+    update = make_update(spec, qf, cfg)
+
+    def chunk(state, samples):
+        return jax.lax.scan(lambda s, _: update(s, samples), state, None, length=num_updates)
+
+    return chunk
+
+
 def make_train(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig,
                init_params: Callable[[Array], Any] | None = None,
                progress: Callable[[Array], None] | None = None):
@@ -121,56 +212,14 @@ def make_train(spec: EpisodeSpec, qf: QFunction, cfg: DQNConfig,
       init_params: key -> initial Q params (default: ``qf.init`` on the first sample), e.g.
         to start a decoder from pi0's head.
     Returns metrics with [num_updates] arrays: loss, success (of collected episodes), epsilon.
+    For long runs use ``fapl_jax.training.train_chunked`` (chunks, curves, checkpoints, resume).
     """
-    tx = make_optimizer(cfg)
-    collect = epsilon_greedy_policy(qf)
-    t_max, e, b = spec.max_trials, cfg.episodes_per_update, cfg.batch_episodes
-    eps_steps = max(1, int(cfg.eps_decay_fraction * cfg.num_updates))
+    init = make_init(spec, qf, cfg, init_params)
+    update = make_update(spec, qf, cfg, progress)
 
     def train(key, samples):
-        n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-        first = jax.tree_util.tree_map(lambda x: x[0], samples)
-        key, k_init = jax.random.split(key)
-        init = (lambda k, obs: init_params(k)) if init_params else qf.init
-        params = unbatched(init)(k_init, first["obs"])  # per seed under vmap: the LAPACK rule
-        carry0 = (params, params, tx.init(params), _empty_buffer(cfg, t_max), key)
-
-        def loss_fn(params, target_params, batch):
-            sub = jax.tree_util.tree_map(lambda x: x[batch["sample"]], samples)
-            total, count = jax.vmap(
-                lambda s, ep: episode_td_loss(spec, qf, cfg, params, target_params, s, ep)
-            )(sub, batch)
-            return total.sum() / jnp.maximum(count.sum(), 1.0)
-
-        def iteration(carry, i):
-            params, target_params, opt_state, buffer, key = carry
-            key, k_idx, k_roll, k_batch = jax.random.split(key, 4)
-            frac = jnp.minimum(i / eps_steps, 1.0)
-            epsilon = cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
-            idx = jax.random.randint(k_idx, (e,), 0, n)
-            batch_samples = jax.tree_util.tree_map(lambda x: x[idx], samples)
-            final, rec = batch_rollout(spec, collect, (params, epsilon), batch_samples, k_roll)
-            new = {"sample": idx, "action": rec.action, "live": rec.live, "passed": rec.passed,
-                   "reward": rec.reward}
-            ptr = (i * e) % cfg.buffer_episodes
-            buffer = jax.tree_util.tree_map(
-                lambda buf, x: jax.lax.dynamic_update_slice_in_dim(buf, x, ptr, axis=0),
-                buffer, new)
-            size = jnp.minimum((i + 1) * e, cfg.buffer_episodes)
-            pick = jax.random.randint(k_batch, (b,), 0, size)
-            batch = jax.tree_util.tree_map(lambda x: x[pick], buffer)
-            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch)
-            updates, opt_state = tx.update(grads, opt_state, params)
-            params = optax.apply_updates(params, updates)
-            target_params = optax.periodic_update(params, target_params, i + 1,
-                                                  cfg.target_update_every)
-            if progress is not None and cfg.progress_every > 0:
-                jax.lax.cond((i + 1) % cfg.progress_every == 0,
-                             lambda: jax.debug.callback(progress, i + 1), lambda: None)
-            metrics = {"loss": loss, "success": final.passed.mean(), "epsilon": epsilon}
-            return (params, target_params, opt_state, buffer, key), metrics
-
-        carry, metrics = jax.lax.scan(iteration, carry0, jnp.arange(cfg.num_updates))
-        return carry[0], metrics
+        state, metrics = jax.lax.scan(lambda s, _: update(s, samples), init(key, samples), None,
+                                      length=cfg.num_updates)
+        return state.params, metrics
 
     return train
