@@ -18,6 +18,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from fapl_jax.batching import orthogonal_init
+from fapl_jax.policies import QFunction, q_from_module
 
 
 class Identity(nn.Module):
@@ -71,3 +72,19 @@ class FMP2(nn.Module):
 def gru_zero_carry(hidden: int):
     """init_carry for FMP2: a zero hidden state [hidden]."""
     return lambda: jnp.zeros((hidden,), jnp.float32)
+
+
+def q_function(module: nn.Module) -> QFunction:
+    """The QFunction of an FMP1 or FMP2 module, with its ``init_carry`` derived from it.
+
+    ``init_carry()`` is the recurrent state a policy starts every episode with: ``()`` for
+    FMP1 (no memory besides m_t), a zero GRU state of width ``module.hidden`` for FMP2. Use
+    ``fapl_jax.policies.q_from_module(module, init_carry)`` directly only for a module of
+    your own whose carry is something else (e.g. one GRU state per map cell).
+    """
+    if isinstance(module, FMP2):
+        return q_from_module(module, gru_zero_carry(module.hidden))
+    if isinstance(module, FMP1):
+        return q_from_module(module, lambda: ())
+    raise TypeError(f"q_function: {type(module).__name__} is not FMP1/FMP2; use "
+                    "fapl_jax.policies.q_from_module(module, init_carry) for your own module")

@@ -27,12 +27,15 @@ def table_assess(assess_data: dict, action: Array) -> tuple[Array, Array]:
     """Self-assessment as a gather from precomputed table rows.
 
     Args:
-      assess_data: ``{"passed": [A] bool, "cost": [A] float32}`` for one sample.
+      assess_data: ``{"passed": [A] bool}`` for one sample, optionally ``"cost": [A] float32``
+        (a pass/fail task may leave it out: the cost is then 1 where passed).
       action: [] int32.
     Returns:
       passed [] bool, cost [] float32 (inf where failed).
     """
-    return assess_data["passed"][action], assess_data["cost"][action]
+    passed = assess_data["passed"][action]
+    cost = assess_data["cost"][action] if "cost" in assess_data else jnp.float32(1.0)
+    return passed, jnp.where(passed, cost, jnp.inf)
 
 
 def single_footprint(num_actions: int) -> Callable[[Array], Array]:

@@ -221,6 +221,8 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
         except KeyboardInterrupt:
             raise TrainingStopped(save("interrupted")) from None
     path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        path.parent.rmdir()  # only when empty: another head's state may still be there
     print(f"{name}: {total} updates in {time.time() - started:.1f} s; curves in "
           f"{log.csv_path} and {log.png_path}")
     return state.params, hist

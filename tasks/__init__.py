@@ -17,11 +17,42 @@ TASKS = {
 }
 
 
+ENTRY_POINT_GROUP = "fapl_jax.tasks"  # pyproject: [project.entry-points."fapl_jax.tasks"]
+CLI_FUNCTIONS = ("add_train_args", "train", "add_evaluate_args", "evaluate")
+
+
+def _entry_points() -> dict[str, str]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
 def load_task_cli(name: str):
-    """The CLI module of task ``name``; a one-line UserError for an unknown task."""
-    if name not in TASKS:
-        raise UserError(f"unknown task {name!r}: use --task one of {', '.join(sorted(TASKS))}")
-    return importlib.import_module(TASKS[name])
+    """The CLI module of task ``name``; a one-line UserError when there is none.
+
+    ``name`` is a built-in task (``TASKS``), an entry point of group ``fapl_jax.tasks``, or an
+    importable module path (``mypkg.mytask``; its ``cli`` submodule is tried too) that has
+    the four functions add_train_args, train, add_evaluate_args, evaluate.
+    """
+    target = TASKS.get(name) or _entry_points().get(name) or name
+    choices = f"use --task one of {', '.join(sorted(TASKS))}, or a module path like mypkg.mytask"
+    if not all(part.isidentifier() for part in target.split(".")):
+        raise UserError(f"unknown task {name!r}: {choices}")
+    module = None
+    for candidate in (target, f"{target}.cli"):
+        try:
+            module = importlib.import_module(candidate)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not candidate.startswith(exc.name):
+                raise UserError(f"--task {name}: importing {candidate} failed: {exc}")
+            continue
+        if all(callable(getattr(module, f, None)) for f in CLI_FUNCTIONS):
+            return module
+    if module is None:
+        raise UserError(f"unknown task {name!r}: {choices}")
+    missing = [f for f in CLI_FUNCTIONS if not callable(getattr(module, f, None))]
+    raise UserError(f"--task {name}: module {module.__name__} lacks {', '.join(missing)}; a task "
+                    f"module needs {', '.join(CLI_FUNCTIONS)} (see README 'Adding a task')")
 
 
 def _task_usages(kind: str) -> str:
@@ -34,7 +65,8 @@ def _task_usages(kind: str) -> str:
 def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.ArgumentParser:
     parser = OneLineParser(description=doc.strip().splitlines()[0],
                            epilog=None if with_task else _task_usages(kind))
-    parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}")
+    parser.add_argument("--task", required=True, help=f"one of {', '.join(sorted(TASKS))}, or "
+                        "an importable module path (e.g. examples.ring)")
     parser.add_argument("--seed", type=int, default=0, help=seed_help)
     parser.add_argument("--force", action="store_true",
                         help="allow writing into the shipped data/ folder and replacing a "
@@ -46,8 +78,9 @@ def _check(kind: str, cli, args: argparse.Namespace) -> None:
     """Every flag and path, before any compute (one-line UserError on the first problem)."""
     from fapl_jax import cli_checks as cc
 
-    for flag in ("seeds", "num_updates", "pi0_epochs", "eval_seeds"):
+    for flag in ("seeds", "num_updates", "pi0_epochs", "eval_seeds", "eval_batch"):
         cc.at_least(f"--{flag.replace('_', '-')}", getattr(args, flag, None), 1)
+    cc.at_least("--chunk-updates", getattr(args, "chunk_updates", None), 0)
     cc.at_least("--max-train-samples", getattr(args, "max_train_samples", None), 0)
     for flag in ("train_logits", "test_logits"):
         cc.input_file(f"--{flag.replace('_', '-')}", getattr(args, flag, None))
@@ -97,6 +130,11 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
             if kind == "train":
                 parser.add_argument("--seeds", type=int, default=3,
                                     help="training seeds, vmapped together")
+                parser.add_argument("--resume", action="store_true",
+                                    help="continue DQN from the training state an interrupted "
+                                         "run kept (OUT's resume/<head>.msgpack)")
+                parser.add_argument("--chunk-updates", type=int, default=0,
+                                    help="DQN updates per jitted call (0: 1/50 of the run)")
             getattr(cli, f"add_{kind}_args")(parser)
         show_defaults(parser)
         args = parser.parse_args(argv)

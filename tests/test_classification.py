@@ -117,16 +117,14 @@ def test_load_logits_file_missing_and_garbage(tmp_path):
 def test_make_samples_shapes_dtypes_and_values():
     logits = np.array([[2.0, 0.0, -1.0], [0.0, 0.0, 0.0]], np.float64)
     s = task.make_samples(logits, np.array([2, 0]))
-    chex.assert_shape([s["obs"]["prior"], s["obs"]["features"], s["assess"]["passed"],
-                       s["assess"]["cost"]], (2, 3))
-    chex.assert_type([s["obs"]["prior"], s["obs"]["features"], s["assess"]["passed"],
-                      s["assess"]["cost"]], [jnp.float32, jnp.float32, bool, jnp.float32])
+    chex.assert_shape([s["obs"]["prior"], s["obs"]["features"], s["assess"]["passed"]], (2, 3))
+    chex.assert_type([s["obs"]["prior"], s["obs"]["features"], s["assess"]["passed"]],
+                     [jnp.float32, jnp.float32, bool])
+    assert set(s["assess"]) == {"passed"}  # pass/fail: table_assess needs no cost
     np.testing.assert_allclose(s["obs"]["features"].sum(1), [1.0, 1.0], rtol=1e-6)
     np.testing.assert_allclose(s["obs"]["features"][1], np.full(3, 1 / 3), rtol=1e-6)
     np.testing.assert_array_equal(s["assess"]["passed"], [[False, False, True],
                                                           [True, False, False]])
-    np.testing.assert_array_equal(s["assess"]["cost"], [[np.inf, np.inf, 1.0],
-                                                        [1.0, np.inf, np.inf]])
 
 
 def test_fmp_heads_shapes():

@@ -70,7 +70,8 @@ def logits_run(tmp_path_factory, logits_npz, train_script, evaluate_script):
 def test_logits_run_end_to_end(logits_run):
     out, rc_train, rc_eval = logits_run
     assert rc_train == 0 and rc_eval == 0
-    assert sorted(p.name for p in (out / "ckpt").iterdir()) == ["fmp2.msgpack", "manifest.json"]
+    assert sorted(p.name for p in (out / "ckpt").iterdir()) == [
+        "curves.csv", "curves.png", "fmp2.msgpack", "manifest.json"]
     manifest = json.loads((out / "ckpt" / "manifest.json").read_text())
     assert manifest["task"] == "classification" and manifest["num_seeds"] == 2
     assert manifest["num_actions"] == 20 and manifest["source"]["kind"] == "logits"
@@ -88,8 +89,8 @@ def test_digits_run_end_to_end(tmp_path, train_script, evaluate_script, capsys):
     rc = train_script.main(["--task", "classification", "--pi0-epochs", "1", "--num-updates",
                             "20", "--seeds", "1", "--out", str(ckpt)])
     assert rc == 0
-    assert sorted(p.name for p in ckpt.iterdir()) == ["fmp2.msgpack", "manifest.json",
-                                                      "pi0.msgpack"]
+    assert sorted(p.name for p in ckpt.iterdir()) == ["curves.csv", "curves.png", "fmp2.msgpack",
+                                                      "manifest.json", "pi0.msgpack"]
     rc = evaluate_script.main(["--task", "classification", "--checkpoints", str(ckpt),
                                "--out", str(tmp_path / "eval"), "--eval-seeds", "2"])
     assert rc == 0

@@ -10,9 +10,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from fapl_jax import artifacts, dqn, evaluation, metrics, policies
+from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
-from fapl_jax.progress import host_progress
 from tasks.classification import data, pi0, task
 
 TASK = "classification"
@@ -26,10 +25,13 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/classification", help="checkpoint folder to write")
     p.add_argument("--train-logits", help=".npz with logits [N, C], labels [N] for DQN training")
     p.add_argument("--test-logits", help=".npz with logits [N, C], labels [N] (checked, noted)")
-    p.add_argument("--num-updates", type=int, default=task.DEFAULT_DQN.num_updates,
-                   help="DQN updates per training seed")
-    p.add_argument("--lr", type=float, default=task.DEFAULT_DQN.learning_rate,
-                   help="DQN learning rate (Adam)")
+    p.add_argument("--num-updates", type=int, help="DQN updates (default: "
+                   f"{task.DEFAULT_DQN.num_updates}, {task.LARGE_DQN.num_updates} above 100 labels)")
+    p.add_argument("--lr", type=float, help="DQN learning rate (default: "
+                   f"{task.DEFAULT_DQN.learning_rate:g}, {task.LARGE_DQN.learning_rate:g} above "
+                   "100 labels)")
+    p.add_argument("--val-fraction", type=float, default=0.1,
+                   help="FA-training samples held out for the validation tsr curve")
     p.add_argument("--pi0-epochs", type=int, default=pi0.Pi0Config().epochs,
                    help="pi0 training epochs")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
@@ -40,6 +42,8 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/classification/eval", help="folder for results.json")
     p.add_argument("--test-logits", help="test .npz (required if trained from logits files)")
     p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for RE and LPRE")
+    p.add_argument("--eval-batch", type=int, default=5000,
+                   help="test samples per jitted pass (bounds memory for 50,000 x 1000)")
 
 
 def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits) -> dict:
@@ -62,11 +66,23 @@ def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits)
     return params
 
 
+def _split_validation(logits: np.ndarray, labels: np.ndarray, fraction: float):
+    """(train, validation) logits/labels: a fixed 1/10-style held-out part (seed 0)."""
+    if not 0.0 <= fraction < 1.0:
+        raise UserError(f"--val-fraction {fraction}: must be in [0, 1)")
+    n_val = int(round(fraction * len(labels)))
+    if n_val == 0:
+        return (logits, labels), None
+    if n_val == len(labels):
+        raise UserError(f"--val-fraction {fraction} leaves no training samples")
+    perm = np.random.default_rng(0).permutation(len(labels))
+    val, fit = perm[:n_val], np.sort(perm[n_val:])
+    return (logits[fit], labels[fit]), (logits[val], labels[val])
+
+
 def train(args: argparse.Namespace) -> None:
     started = time.time()
     out = Path(args.out)
-    if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
-        raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
     if args.train_logits:
         fa_logits, fa_labels = data.load_logits_file(args.train_logits, "--train-logits")
         if args.test_logits:
@@ -84,29 +100,37 @@ def train(args: argparse.Namespace) -> None:
         fa_logits, fa_labels = pi0.pi0_logits(params0, splits["fa"][0]), splits["fa"][1]
         source = {"kind": "digits"}
     num_actions = fa_logits.shape[1]
-    cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
-                              learning_rate=args.lr, progress_every=max(1, args.num_updates // 100))
+    (fit_logits, fit_labels), val = _split_validation(fa_logits, fa_labels, args.val_fraction)
+    base = task.dqn_config(num_actions)
+    cfg = dataclasses.replace(base, num_updates=args.num_updates or base.num_updates,
+                              learning_rate=args.lr or base.learning_rate)
     spec, qf = task.episode_spec(num_actions), task.fmp2(num_actions)
+    samples = task.make_samples(fit_logits, fit_labels)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     print("FMP-1 has identity E_m and D here: no parameters to train (it is SP by construction)")
-    print(f"training FMP-2 by DQN: {args.seeds} seed(s) vmapped, {cfg.num_updates} updates, "
-          f"{len(fa_labels)} FA-training samples, {num_actions} actions")
+    print(f"training FMP-2 by DQN (started as SP): {args.seeds} seed(s) vmapped, "
+          f"{cfg.num_updates} updates, lr {cfg.learning_rate:g}, {len(fit_labels)} FA-training "
+          f"samples (+{0 if val is None else len(val[1])} validation), {num_actions} actions")
     keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
-    with host_progress(cfg.num_updates, "DQN updates") as tick:
-        run = dqn.make_train(spec, qf, cfg, progress=tick)
-        params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(
-            keys, task.make_samples(fa_logits, fa_labels))
-        params = jax.block_until_ready(params)
+    params, hist = training.train_chunked(
+        spec, qf, cfg, keys, samples, out=out, name="fmp2", task=TASK,
+        init_params=task.fmp2_init_near_sp(qf, obs0),
+        validation=None if val is None else task.make_samples(*val), resume=args.resume,
+        driver=training.DriverConfig(chunk_updates=args.chunk_updates))
     tail = max(1, cfg.num_updates // 10)
-    train_stats = {"final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),
-                   "final_collect_success": np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
+    train_stats = {"final_loss": hist["loss"][:, -tail:].mean(1).tolist(),
+                   "final_collect_success": hist["success"][:, -tail:].mean(1).tolist()}
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, role="fmp2", num_seeds=args.seeds,
-        num_actions=num_actions, source=source, **train_stats)
+        num_actions=num_actions, source=source, val_fraction=args.val_fraction, **train_stats)
     files = {"fmp2.msgpack": artifacts.save_checkpoint(out / "fmp2.msgpack", params, manifest)}
     if source["kind"] == "digits":
         files["pi0.msgpack"] = artifacts.file_sha256(out / "pi0.msgpack")
+    for name in ("curves.csv", "curves.png"):
+        files[name] = artifacts.file_sha256(out / name)
     artifacts.atomic_write_json(out / "manifest.json", manifest | {"files": files})
-    print(f"wrote {out}/fmp2.msgpack and manifest.json in {time.time() - started:.1f} s")
+    print(f"wrote {out}/fmp2.msgpack, curves.csv, curves.png and manifest.json in "
+          f"{time.time() - started:.1f} s")
 
 
 def _load_run(ckpt: Path, test_logits_path: str | None):
@@ -136,22 +160,52 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
     if logits.shape[1] != num_actions:
         raise UserError(f"--test-logits has {logits.shape[1]} classes but the checkpoint was "
                         f"trained with {num_actions}: use the same model's logits")
-    samples = task.make_samples(logits, labels)
-    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], task.make_samples(logits[:1], labels[:1])["obs"])
     qf = task.fmp2(num_actions)
-    template = jax.vmap(lambda k: qf.init(k, obs0))(jax.random.split(jax.random.PRNGKey(0),
-                                                                      num_seeds))
+    shapes = jax.eval_shape(jax.vmap(lambda k: qf.init(k, obs0)),
+                            jax.random.split(jax.random.PRNGKey(0), num_seeds))
+    template = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
     params, _ = artifacts.load_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
-    return samples, params, manifest, split
+    return (logits, labels), params, manifest, split
+
+
+def _rollouts_in_batches(spec, methods, logits, labels, key, batch: int) -> dict:
+    """``evaluation.run_methods`` over test batches of ``batch`` samples, joined along N.
+
+    Bounds memory: only one batch's samples (softmax features, pass table) exist at a time.
+    Batch i uses ``fold_in(key, i)``; the last batch is padded to the same size (one compile)
+    and its padding dropped.
+    """
+    n, parts = len(labels), []
+    for i, lo in enumerate(range(0, n, batch)):
+        idx = np.arange(lo, lo + batch) % n
+        samples = task.make_samples(logits[idx], labels[idx])
+        r = evaluation.run_methods(spec, methods, samples, jax.random.fold_in(key, i))
+        keep = min(batch, n - lo)
+        parts.append(jax.tree_util.tree_map(lambda x: x[:, :keep], r))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+
+
+def _pi0_topk(logits: np.ndarray, labels: np.ndarray, k: int, batch: int) -> dict:
+    """pi0's top-1 and top-k accuracy of the test file, in batches (no [N, C] argsort)."""
+    top1 = hits = 0
+    for lo in range(0, len(labels), batch):
+        x, y = logits[lo:lo + batch], labels[lo:lo + batch]
+        top = np.argpartition(-x, k - 1, axis=1)[:, :k]
+        hits += int((top == y[:, None]).any(1).sum())
+        top1 += int((x.argmax(1) == y).sum())
+    return {"top1": top1 / len(labels), f"top{k}": hits / len(labels)}
 
 
 def evaluate(args: argparse.Namespace) -> None:
     started = time.time()
     if args.eval_seeds < 1:
         raise UserError(f"--eval-seeds {args.eval_seeds}: must be >= 1")
+    if args.eval_batch < 1:
+        raise UserError(f"--eval-batch {args.eval_batch}: must be >= 1")
     ckpt = Path(args.checkpoints)
-    samples, fmp2_params, train_manifest, split = _load_run(ckpt, args.test_logits)
-    num_actions = samples["obs"]["prior"].shape[1]
+    (logits, labels), fmp2_params, train_manifest, split = _load_run(ckpt, args.test_logits)
+    num_actions = logits.shape[1]
     spec = task.episode_spec(num_actions)
     num_seeds = jax.tree_util.tree_leaves(fmp2_params)[0].shape[0]
     methods = {
@@ -163,15 +217,13 @@ def evaluate(args: argparse.Namespace) -> None:
                                    True, num_seeds),
     }
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
-    rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
+    batch = min(args.eval_batch, len(labels))
+    rollouts = _rollouts_in_batches(spec, methods, logits, labels, key_roll, batch)
     summaries = evaluation.summarize_methods(rollouts, key_boot)
-    n_pass = np.asarray(samples["assess"]["passed"]).sum(1)
+    # one correct label per sample: RE's analytic pass rate is the same for every sample
     summaries["RE"]["tsr_analytic"] = float(
-        metrics.re_pass_probability(n_pass, num_actions, spec.max_trials).mean())
-    top = np.argsort(-np.asarray(samples["obs"]["prior"]), axis=1)[:, : spec.max_trials]
-    labels = np.asarray(samples["assess"]["passed"]).argmax(1)
-    pi0_stats = {"top1": float((top[:, 0] == labels).mean()),
-                 f"top{spec.max_trials}": float((top == labels[:, None]).any(1).mean())}
+        metrics.re_pass_probability(np.ones(1), num_actions, spec.max_trials).mean())
+    pi0_stats = _pi0_topk(logits, labels, spec.max_trials, batch)
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
                                        trained_with=train_manifest)

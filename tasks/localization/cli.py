@@ -17,10 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fapl_jax import artifacts, dqn, evaluation, policies
+from fapl_jax import artifacts, dqn, evaluation, policies, training
 from fapl_jax.errors import UserError
 from fapl_jax import progress
-from fapl_jax.progress import host_progress
+from fapl_jax.curves import CurveLog
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 
 TASK = "localization"
@@ -172,17 +172,18 @@ def _fa_samples(params0: dict, ncfg: pi0.NetConfig, split: dict) -> dict:
 
 
 def _train_head(method: str, k: int, size: int, channels: int, samples: dict, head: dict,
-                cfg: dqn.DQNConfig, seed: int, num_seeds: int) -> tuple[dict, dict, float]:
+                cfg: dqn.DQNConfig, seed: int, num_seeds: int, out: Path, curve_log: CurveLog,
+                resume: bool = False, chunk_updates: int = 0) -> tuple[dict, dict, float]:
     """DQN of one FA head, seeds vmapped. Returns (params [S, ...], stats, seconds)."""
     spec = task.episode_spec(k, size)
     qf = task.fa_qfunction(method, size, channels)
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     started = time.time()
     keys = jax.random.split(jax.random.PRNGKey(seed), num_seeds)
-    with host_progress(cfg.num_updates, f"DQN {method} k={k}") as tick:
-        run = dqn.make_train(spec, qf, cfg, task.init_from_pi0(qf, obs0, head), progress=tick)
-        params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(keys, samples)
-        params = jax.block_until_ready(params)
+    params, hist = training.train_chunked(
+        spec, qf, cfg, keys, samples, out=out, name=f"{method}_k{k}", task=TASK,
+        init_params=task.init_from_pi0(qf, obs0, head), resume=resume, log=curve_log,
+        driver=training.DriverConfig(chunk_updates=chunk_updates))
     seconds = time.time() - started
     tail = max(1, cfg.num_updates // 10)
     stats = {"final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),
@@ -220,11 +221,13 @@ def train(args: argparse.Namespace) -> None:
     run_path = out / "manifest.json"
     previous = json.loads(run_path.read_text()).get("heads", {}) if run_path.is_file() else {}
     heads = {h: v for h, v in previous.items() if _fa_checkpoint(out, *_split_head(h)).is_file()}
+    curve_log = CurveLog(out)  # curves.csv/png of the heads trained in this run
     for k in ks:
         for i, method in enumerate(methods):
             params, stats, seconds = _train_head(method, k, dcfg.size, ncfg.c1, samples,
                                                  params0["head"], cfg, args.seed + 1 + i,
-                                                 args.seeds)
+                                                 args.seeds, out, curve_log, args.resume,
+                                                 args.chunk_updates)
             manifest = artifacts.make_manifest(
                 TASK, args.seed, dataclasses.asdict(cfg), started, role=method, k=k,
                 num_seeds=args.seeds, train_seconds=round(seconds, 1),

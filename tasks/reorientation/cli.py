@@ -10,9 +10,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from fapl_jax import artifacts, dqn, evaluation, policies
+from fapl_jax import artifacts, evaluation, policies, training
 from fapl_jax.episode import Policy
 from fapl_jax.errors import UserError
+from fapl_jax.curves import CurveLog
 from fapl_jax.progress import host_progress
 from tasks.reorientation import learning, sp_sim, task
 
@@ -145,18 +146,18 @@ def train(args: argparse.Namespace) -> None:
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
                               progress_every=max(1, args.num_updates // 100))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
-    files, stats = {}, {}
+    files, stats, curve_log = {}, {}, CurveLog(out)  # curves.csv/png of both heads
     for name, make in QFS.items():
         qf = make()
         init = task.fmp1_init_from_pi0(qf, params0, obs0) if name == "fmp1" else None
         t0 = time.time()
         print(f"training {name.upper()} by DQN: {args.seeds} seed(s) vmapped, "
               f"{cfg.num_updates} updates")
-        with host_progress(cfg.num_updates, f"{name} DQN updates") as tick:
-            run = dqn.make_train(spec, qf, cfg, init_params=init, progress=tick)
-            keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
-            params, hist = jax.jit(jax.vmap(run, in_axes=(0, None)))(keys, samples)
-            params = jax.block_until_ready(params)
+        keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
+        params, hist = training.train_chunked(
+            spec, qf, cfg, keys, samples, out=out, name=name, task=TASK, init_params=init,
+            resume=args.resume, log=curve_log,
+            driver=training.DriverConfig(chunk_updates=args.chunk_updates))
         tail = max(1, cfg.num_updates // 10)
         stats[name] = {"wall_time_s": round(time.time() - t0, 1),
                        "final_loss": np.asarray(hist["loss"])[:, -tail:].mean(1).tolist(),

@@ -1,0 +1,93 @@
+"""The ImageNet-scale classification path, measured: train + evaluate on synthetic 1000-class logits.
+
+    python benchmarks/imagenet.py [--work DIR] [--seed S] [--skip-train]
+
+Writes synthetic logits files (tasks/classification/synthetic.py: 4000 train, 2000 test,
+50,000 "val" x 1000 classes, top-1 ~70%, top-5 ~89%), runs the README's commands in child
+processes (`train.py --task classification --train-logits ...` with the defaults, then
+`evaluate.py --test-logits` on the 2000 test and the 50,000 val file) and reports each step's
+wall time and peak RSS (the child's ru_maxrss), the tsr table of the 50,000 file, and whether
+SP == top-5 exactly. Last line: JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tasks.classification import synthetic  # noqa: E402
+
+FILES = {"train": (4000, 0), "test": (2000, 1), "val50k": (50000, 2)}
+
+
+def run_child(cmd: list[str]) -> dict:
+    """Run ``cmd`` in a fresh process; wall seconds and its peak RSS in MiB (wait4 rusage)."""
+    t0 = time.time()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.time() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        sys.exit(f"benchmark: {' '.join(cmd)} failed:\n{out[-3000:]}")
+    return {"wall_s": round(wall, 1), "peak_rss_mib": round(usage.ru_maxrss / 1024, 1),
+            "output": out}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    p.add_argument("--work", default="runs/imagenet_bench", help="folder for files and runs")
+    p.add_argument("--seed", type=int, default=0, help="train.py/evaluate.py --seed")
+    p.add_argument("--skip-train", action="store_true", help="reuse WORK/ckpt")
+    args = p.parse_args(argv)
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    report = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()}
+    for name, (n, seed) in FILES.items():
+        t0 = time.time()
+        logits, labels = synthetic.synthetic_logits(n, 1000, seed)
+        synthetic.write_npz(str(work / f"{name}.npz"), logits, labels)
+        report[f"{name}_file"] = {"samples": n, "seconds": round(time.time() - t0, 1),
+                                  "top1": synthetic.topk_accuracy(logits, labels, 1),
+                                  "top5": synthetic.topk_accuracy(logits, labels, 5)}
+        del logits, labels
+    py, ckpt = sys.executable, work / "ckpt"
+    if not args.skip_train:
+        report["train"] = run_child([py, "train.py", "--task", "classification", "--seed",
+                                     str(args.seed), "--train-logits", str(work / "train.npz"),
+                                     "--test-logits", str(work / "test.npz"), "--out", str(ckpt),
+                                     "--force"])
+    for name in ("test", "val50k"):
+        report[f"evaluate_{name}"] = run_child(
+            [py, "evaluate.py", "--task", "classification", "--seed", str(args.seed),
+             "--checkpoints", str(ckpt), "--test-logits", str(work / f"{name}.npz"),
+             "--out", str(work / f"eval_{name}")])
+        results = json.loads((work / f"eval_{name}" / "results.json").read_text())
+        m = results["methods"]
+        report[f"evaluate_{name}"]["tsr"] = {k: v["tsr"] for k, v in m.items()}
+        report[f"evaluate_{name}"]["sp_equals_top5"] = m["SP"]["tsr"] == results["pi0"]["top5"]
+        print(report[f"evaluate_{name}"]["output"])
+    report["load_avg_end"] = os.getloadavg()
+    for step in ("train", "evaluate_test", "evaluate_val50k"):
+        if step in report:
+            r = report[step]
+            print(f"{step}: {r['wall_s']} s, peak RSS {r['peak_rss_mib']} MiB")
+            r.pop("output")
+    v = report["evaluate_val50k"]
+    print(f"50,000 x 1000 evaluate: {v['wall_s'] / 50:.2f} s per 1000 samples; "
+          f"SP == top-5: {v['sp_equals_top5']}; FMP-2 - SP = "
+          f"{100 * (v['tsr']['FMP-2'] - v['tsr']['SP']):+.2f} points")
+    print(json.dumps(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
