@@ -1,6 +1,6 @@
 """The ImageNet-scale classification path, measured: train + evaluate on synthetic 1000-class logits.
 
-    python benchmarks/imagenet.py [--work DIR] [--seed S] [--skip-train]
+    python benchmarks/imagenet.py [--work DIR] [--seed S] [--skip-train] [--num-updates U]
 
 Writes synthetic logits files (tasks/classification/synthetic.py: 4000 train, 2000 test,
 50,000 "val" x 1000 classes, top-1 ~70%, top-5 ~89%), runs the README's commands in child
@@ -47,10 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--work", default="runs/imagenet_bench", help="folder for files and runs")
     p.add_argument("--seed", type=int, default=0, help="train.py/evaluate.py --seed")
     p.add_argument("--skip-train", action="store_true", help="reuse WORK/ckpt")
+    p.add_argument("--num-updates", type=int, help="train.py --num-updates (default: the "
+                   "task's default for 1000 labels); a shorter run still times the evaluation")
     args = p.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    report = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()}
+    report = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg(),
+              "num_updates": args.num_updates or "default"}
     for name, (n, seed) in FILES.items():
         t0 = time.time()
         logits, labels = synthetic.synthetic_logits(n, 1000, seed)
@@ -64,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         report["train"] = run_child([py, "train.py", "--task", "classification", "--seed",
                                      str(args.seed), "--train-logits", str(work / "train.npz"),
                                      "--test-logits", str(work / "test.npz"), "--out", str(ckpt),
-                                     "--force"])
+                                     "--force"] + ([] if args.num_updates is None else
+                                                   ["--num-updates", str(args.num_updates)]))
     for name in ("test", "val50k"):
         report[f"evaluate_{name}"] = run_child(
             [py, "evaluate.py", "--task", "classification", "--seed", str(args.seed),

@@ -7,7 +7,7 @@ A failure-aware policy can learn to jump to the other bump: failures are informa
 
 Engine pieces: binary memory, single footprint, pass/fail reward, ``table_assess`` without a
 cost. FMP-1 here is trainable: E_m = a learned circular convolution of m_t (so a failure can
-mask its neighbours), D = two circular convolutions; FMP-2 is a GRU of width 24 over a learned
+mask its neighbours), D = two circular convolutions; FMP-2 is a GRU of width 64 over a learned
 embedding, decoder a Dense layer.
 """
 
@@ -28,9 +28,9 @@ NUM_ACTIONS, MAX_TRIALS, BUMP_WIDTH = 24, 5, 3.0
 SPLITS = {"train": (4000, 0), "val": (500, 1), "test": (2000, 2)}  # (samples, data seed)
 
 # DQNConfig guidance: a pass/fail reward in {0, 1} with a short horizon suits Huber loss,
-# Adam 1e-3 (small heads, few parameters) and gamma 0.2 (the paper's); 64 episodes per update
-# and a 16384-episode buffer keep the replay diverse; eps decays over the first half.
-DQN = DQNConfig(num_updates=1000, episodes_per_update=64, batch_episodes=128,
+# Adam 1e-3 (small heads, few parameters) and gamma 0.2 (the paper's); 32 new episodes per
+# update into a 16384-episode buffer keep the replay diverse; eps decays over the first half.
+DQN = DQNConfig(num_updates=500, episodes_per_update=32, batch_episodes=64,
                 buffer_episodes=16384, gamma=0.2, loss="huber", optimizer="adam",
                 learning_rate=1e-3, eps_start=1.0, eps_end=0.05, eps_decay_fraction=0.5,
                 target_update_every=100)
@@ -81,7 +81,7 @@ class RingDecoder(nn.Module):
 
     @nn.compact
     def __call__(self, e):
-        x = nn.relu(nn.Conv(16, (5,), padding="CIRCULAR")(jnp.log(e + 1e-6)))
+        x = nn.relu(nn.Conv(8, (5,), padding="CIRCULAR")(jnp.log(e + 1e-6)))
         return nn.Conv(1, (5,), padding="CIRCULAR")(x)[:, 0]
 
 
