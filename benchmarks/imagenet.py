@@ -42,18 +42,43 @@ def run_child(cmd: list[str]) -> dict:
             "output": out}
 
 
+def write_untrained(ckpt: Path, train_file: Path, num_seeds: int = 3) -> None:
+    """A classification run folder whose FMP-2 params [S, ...] are the SP start (no DQN)."""
+    import dataclasses
+
+    import jax
+
+    from fapl_jax import artifacts
+    from tasks.classification import task
+
+    logits, labels = synthetic.synthetic_logits(1, 1000, 0)
+    qf = task.fmp2(1000)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], task.make_samples(logits, labels)["obs"])
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    params = jax.vmap(task.fmp2_init_near_sp(qf, obs0))(keys)
+    manifest = artifacts.make_manifest(
+        "classification", 0, dataclasses.asdict(task.LARGE_DQN), time.time(), role="fmp2",
+        num_seeds=num_seeds, num_actions=1000, untrained=True,
+        source={"kind": "logits", "train_logits": str(train_file)})
+    files = {"fmp2.msgpack": artifacts.save_checkpoint(ckpt / "fmp2.msgpack", params, manifest)}
+    artifacts.atomic_write_json(ckpt / "manifest.json", manifest | {"files": files})
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument("--work", default="runs/imagenet_bench", help="folder for files and runs")
     p.add_argument("--seed", type=int, default=0, help="train.py/evaluate.py --seed")
     p.add_argument("--skip-train", action="store_true", help="reuse WORK/ckpt")
+    p.add_argument("--untrained", action="store_true",
+                   help="time evaluation only: WORK/ckpt holds FMP-2 at its SP start (same "
+                        "shapes and compute as a trained one; no DQN run)")
     p.add_argument("--num-updates", type=int, help="train.py --num-updates (default: the "
                    "task's default for 1000 labels); a shorter run still times the evaluation")
     args = p.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     report = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg(),
-              "num_updates": args.num_updates or "default"}
+              "num_updates": 0 if args.untrained else args.num_updates or "default"}
     for name, (n, seed) in FILES.items():
         t0 = time.time()
         logits, labels = synthetic.synthetic_logits(n, 1000, seed)
@@ -63,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
                                   "top5": synthetic.topk_accuracy(logits, labels, 5)}
         del logits, labels
     py, ckpt = sys.executable, work / "ckpt"
-    if not args.skip_train:
+    if args.untrained:
+        write_untrained(ckpt, work / "train.npz")
+    elif not args.skip_train:
         report["train"] = run_child([py, "train.py", "--task", "classification", "--seed",
                                      str(args.seed), "--train-logits", str(work / "train.npz"),
                                      "--test-logits", str(work / "test.npz"), "--out", str(ckpt),

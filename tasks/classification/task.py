@@ -36,7 +36,7 @@ DEFAULT_DQN = DQNConfig(
 # (``fmp2_init_near_sp``); a 1000-wide GRU costs ~100x a 10-wide one per episode, so fewer and
 # smaller batches keep 3 seeds within ~10 min on 2 CPU cores (README "ImageNet").
 LARGE_DQN = dataclasses.replace(DEFAULT_DQN, num_updates=300, episodes_per_update=32,
-                                batch_episodes=32, learning_rate=1e-4, buffer_episodes=8192)
+                                batch_episodes=32, learning_rate=1e-4)
 
 
 def episode_spec(num_actions: int) -> EpisodeSpec:
