@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import synthetic_tables  # noqa: E402
 
 from fapl_jax import dqn, evaluation, metrics, policies  # noqa: E402
-from tasks.reorientation import bc, learning, networks, task  # noqa: E402
+from tasks.reorientation import bc, learning, networks, sp_sim, task  # noqa: E402
 from tasks.reorientation.pointclouds import build_clouds, object_points, sample_poses  # noqa: E402
 
 
@@ -175,6 +175,7 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path):
                        "--pi0-epochs", "1", "--num-updates", "4", "--seeds", "2"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["task"] == "reorientation" and manifest["num_seeds"] == 2
+    assert manifest["sp_sim"]["bandwidth"] in [float(b) for b in sp_sim.BANDWIDTHS]
     ev = tmp_path / "ev"
     assert evaluate.main(["--task", "reorientation", "--tables", tables_dir, "--checkpoints",
                           str(out), "--out", str(ev), "--case", "2", "--plot", str(ev)]) == 0
