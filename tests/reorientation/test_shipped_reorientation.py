@@ -25,7 +25,9 @@ def test_manifest_matches_code_defaults():
     want = {k: v for k, v in dataclasses.asdict(task.DEFAULT_DQN).items() if k != "progress_every"}
     assert cfg == want
     assert m["pi0"]["config"] == dataclasses.asdict(task.Pi0Config())
-    assert m["num_seeds"] >= 3
+    assert m["num_seeds"] >= 5
+    assert m["sp_sim"]["bandwidth"] > 0
+    assert (CKPT / "curves.csv").is_file() and (CKPT / "curves.png").is_file()
 
 
 def test_checkpoints_load_and_pi0_reproduces_its_test_accuracy():

@@ -8,10 +8,10 @@ behind a conservative bounding-sphere prefilter (the object's bounding sphere co
 so "clear" there is clear in FCL; only "maybe" pairs reach FCL).
 
 Two margins (`Margins`): the planner plans with `PLAN` and every passing plan is re-checked
-densely with `CERT` (`certify`). Margins grow the robot bodies (capsule radii, box half extents)
-against obstacles, the robot itself and the links vs an object; the gripper vs a resting object
-and anything vs the table top have their own margin (a grasp sits 3 mm above the table and
-between the fingers of an open gripper).
+densely with `CERT` (`feasibility.certify_motion`). ``body`` is the clearance of every robot body
+from the obstacles, from an object (links; the carried object too) and between two robot bodies;
+the open gripper vs the object it grasps and anything vs the table top have their own margins (a
+grasp sits 3 mm above the table, between the fingers of the open gripper).
 """
 
 from __future__ import annotations
@@ -50,12 +50,11 @@ PLACE_RADIUS = (0.36, 0.66)
 PLACE_ANGLE = (np.pi - 1.05, np.pi + 1.05)
 
 
-
 @dataclass(frozen=True)
 class Margins:
-    """Clearances (m) a state must keep: robot bodies vs obstacles / themselves / an object
-    (``body``, applied to each robot body, so two robot bodies keep 2x), anything vs the table top
-    (``table``), the open gripper vs the object it is about to grasp or just released (``grip``)."""
+    """Clearances (m) a state must keep: robot bodies vs obstacles, an object and each other
+    (``body``), anything vs the table top (``table``), the open gripper vs the object it is about
+    to grasp or has just released (``grip``)."""
 
     body: float
     table: float
@@ -72,15 +71,6 @@ def robot_env_collision(q: np.ndarray, frames: np.ndarray | None = None, margins
     """Arm + gripper vs table, obstacles (default all) and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
     F = fk_frames(q) if frames is None else frames
     return rb.robot_hits(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
-
-
-def table_hits(F: np.ndarray, margin: float) -> np.ndarray:
-    """Any robot body (but the base) lower than ``margin`` above the table top, per frames ``F [B, 7, 4, 4]``."""
-    p0, p1 = rb.link_segments(F)
-    zc = np.minimum(p0[:, 1:, 2], p1[:, 1:, 2]) - rb.LINK_RADII[1:]
-    R, gc = rb.gripper_frames(F)
-    zb = gc[..., 2] - np.einsum("bj,kj->bk", np.abs(R[:, 2]), GRIPPER_BOXES[:, 1])
-    return (zc.min(axis=1) < margin) | (zb.min(axis=1) < margin)
 
 
 # ---------------------------------------------------------------- FCL helpers
