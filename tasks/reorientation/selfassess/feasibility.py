@@ -14,8 +14,10 @@ collision-free), and the planner finds the four free motions
     pre-grasp(j, g1) -> pre-grasp(j, g2)       (object resting at j)
     lift(j, g2) -> lift(target, g2)            (object carried)
 
-Cost = total joint-space length (rad) of all motions including approach, lift and placing
-segments; inf when the candidate fails. Everything random comes from ``(seed, i)``.
+and the whole plan (`SEGMENTS`, as the float32 waypoints the plans file stores) passes the
+dense re-check `certify_motion` (0.005 rad, `workcell.CERT` margins). Cost = total joint-space
+length (rad) of all motions including approach, lift and placing segments; inf when the
+candidate fails. Everything random comes from ``(seed, split, i)``; sample i uses object i mod n.
 """
 
 from __future__ import annotations
