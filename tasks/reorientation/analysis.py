@@ -108,20 +108,24 @@ def paired_claims(summaries: dict, claims=CLAIMS) -> dict:
             da = np.array([s[metric] for s in sa] * (n if len(sa) == 1 else 1))[:n]
             db = np.array([s[metric] for s in sb] * (n if len(sb) == 1 else 1))[:n]
             diffs = da - db
-            half = 1.96 * diffs.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
-            lo, hi = diffs.mean() - half, diffs.mean() + half
+            half = 1.96 * diffs.std(ddof=1) / np.sqrt(n) if n > 1 else None
+            ci = None if half is None else [float(diffs.mean() - half), float(diffs.mean() + half)]
             entry[metric] = {"per_seed_diff": diffs.tolist(), "mean_diff": float(diffs.mean()),
-                             "ci95": [float(lo), float(hi)], "holds": bool(n > 1 and lo > 0)}
+                             "ci95": ci, "holds": bool(ci is not None and ci[0] > 0)}
         out[f"{a} > {b}"] = entry
     return out
 
 
 def format_paired_claims(claims: dict) -> str:
-    lines = ["Orderings (A - B, 95% interval over seeds; holds = interval above 0):"]
+    def part(e, scale, fmt):
+        if e["ci95"] is None:
+            return f"{scale * e['mean_diff']:{fmt}} (both deterministic: no seed interval)"
+        lo, hi = e["ci95"]
+        return (f"{scale * e['mean_diff']:{fmt}} [{scale * lo:{fmt}}, {scale * hi:{fmt}}] "
+                f"{'holds' if e['holds'] else 'does not hold'}")
+
+    lines = ["Orderings (A - B, tsr in points, 95% interval over seeds; holds = interval above 0):"]
     for name, e in claims.items():
-        t, p = e["tsr"], e["pc_inv"]
-        lines.append(f"  {name:16s} tsr {100 * t['mean_diff']:+6.2f} pts [{100 * t['ci95'][0]:+6.2f}, "
-                     f"{100 * t['ci95'][1]:+6.2f}] {'holds' if t['holds'] else 'does not hold'}; "
-                     f"100/pc {p['mean_diff']:+.3f} [{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}] "
-                     f"{'holds' if p['holds'] else 'does not hold'}")
+        lines.append(f"  {name:16s} tsr {part(e['tsr'], 100, '+6.2f')}; "
+                     f"100/pc {part(e['pc_inv'], 1, '+.3f')}")
     return "\n".join(lines)

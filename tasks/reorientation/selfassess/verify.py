@@ -170,7 +170,10 @@ def verify(tables: str, split: str, sample: int | None, seed: int, resolution: f
         states += sum(len(dense(plans["waypoints"][off[s]:off[s + 1]].astype(np.float64), resolution))
                       for s in range(len(SEGMENTS)))
     bad = sorted({(v["sample"], v["candidate"]) for v in violations})
-    return {"tables": tables, "split": split, "plans_total": P, "plans_checked": int(len(chosen)),
+    import hashlib
+    digest = {os.path.basename(f): hashlib.sha256(open(f, "rb").read()).hexdigest() for f in (path, plans_path(path))}
+    return {"tables": tables, "split": split, "sha256": digest, "sample_seed": seed,
+            "plans_total": P, "plans_checked": int(len(chosen)),
             "states_checked": int(states), "resolution_rad": resolution, "margin_m": 0.0,
             "plans_with_violations": len(bad), "violations": violations[:50],
             "max_depth_m": max([v["depth_m"] for v in violations], default=0.0),
