@@ -65,6 +65,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-merge", action="store_true", help="only write shards")
     p.add_argument("--merge-partial", action="store_true", help="merge the shards that exist, even if some are missing")
     p.add_argument("--max-shards", type=int, default=None, help="stop after this many new shards (for tests)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local process pool, or one Ray task per shard (needs the [ray] extra; see ray_backend)")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join (e.g. HEAD_IP:6379); default: start a local one with --workers CPUs")
+    p.add_argument("--ray-max-retries", type=int, default=3, help="retries of a shard whose Ray task dies or raises")
 
     show_defaults(p)
     a = p.parse_args(argv)
@@ -82,6 +87,12 @@ def check_args(a: argparse.Namespace) -> None:
     for name in ("num_samples", "workers", "shard_size", "max_edge_checks"):
         cc.at_least(f"--{name.replace('_', '-')}", getattr(a, name), 1)
     cc.at_least("--max-shards", a.max_shards, 1)
+    cc.at_least("--ray-max-retries", a.ray_max_retries, 0)
+    if a.backend != "ray" and a.ray_address is not None:
+        raise UserError("--ray-address needs --backend ray")
+    if a.backend == "ray":
+        from .ray_backend import check_flags
+        check_flags(a)          # Ray importable, --ray-address answering
     cc.input_dir("--objects", a.objects, (), "pass a folder of .obj/.stl meshes")
     for flag, value in (("--out", a.out), ("--cache", a.cache), ("--final-dir", a.final_dir)):
         if value is not None:
@@ -135,15 +146,26 @@ def shard_path(out: str, k: int) -> str:
     return os.path.join(out, f"shard-{k:05d}.npz")
 
 
-def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:
-    k, start, stop, out = job
+def write_shard(path: str, table: dict, plans: dict) -> None:
+    """A shard's plans, then its table (a table implies its plans)."""
+    save_plans(plans_path(path), plans)
+    save_table(path, table)
+
+
+def shard_samples(start: int, stop: int, on_sample=None) -> list:
+    """The pure job of samples ``start..stop-1`` in an initialised worker; ``on_sample(i)`` after each."""
     samples = []
     for i in range(start, stop):
         samples.append(fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"]))
-        _W["tick"]()
-    path = shard_path(out, k)
-    save_plans(plans_path(path), samples_to_plans(samples, fz.NUM_SEGMENTS))     # first: a table implies its plans
-    save_table(path, samples_to_table(samples))
+        if on_sample is not None:
+            on_sample(i)
+    return samples
+
+
+def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:
+    k, start, stop, out = job
+    samples = shard_samples(start, stop, on_sample=lambda i: _W["tick"]())
+    write_shard(shard_path(out, k), samples_to_table(samples), samples_to_plans(samples, fz.NUM_SEGMENTS))
     return k, stop - start, float(sum(s.seconds for s in samples))
 
 
@@ -200,7 +222,11 @@ def generate(a: argparse.Namespace) -> dict:
         run["wall_seconds_total"] = run["wall_seconds"] + session["wall_seconds"]
         save_json(os.path.join(a.out, "run.json"), run)
 
-    if jobs:
+    if jobs and a.backend == "ray":
+        from .ray_backend import run_shards
+        session["backend"] = "ray"
+        session["failed_shards"] = run_shards(a, jobs, init, bar, record, session)
+    elif jobs:
         if a.workers == 1:
             _init_worker(*init)
             _W["tick"] = lambda: bar.update(1)
@@ -330,6 +356,10 @@ def main(argv=None) -> int:
         print(f"interrupted: the finished shards are kept in {a.out}; the same command "
               "continues from them", file=sys.stderr)
         return 130
+    failed = run["sessions"][-1].get("failed_shards", [])
+    if failed:
+        from .ray_backend import format_failure
+        print("\n".join(format_failure(f) for f in failed), file=sys.stderr)
     num_shards = -(-a.num_samples // a.shard_size)
     if not a.no_merge and len(existing_shards(a.out, num_shards)) < num_shards \
             and not a.merge_partial:
@@ -348,7 +378,7 @@ def main(argv=None) -> int:
                   f"{os.path.join(final, 'manifest.json')}")
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)          # skip nanobind's leak report for OMPL types at interpreter exit
+    os._exit(1 if failed else 0)          # skip nanobind's leak report for OMPL types at interpreter exit
 
 
 if __name__ == "__main__":

@@ -1,0 +1,143 @@
+"""The table generator's shards as Ray tasks (``--backend ray``): one cluster, the same shard files.
+
+Each shard runs the generator's own pure job (`generate.shard_samples`; sample ``i`` depends
+only on (seed, split, i)) as a Ray task with one CPU and returns its table. The driver writes
+the shard files (plans, then table) with the local backend's writer, so workers need no shared filesystem, and
+resume, ``--merge-partial`` and the manifest behave exactly as with ``--backend local``.
+
+Faults: a task whose worker dies (killed, out of memory, node lost) or that raises is retried
+up to ``--ray-max-retries`` times; recomputing a shard gives the same samples. A shard that
+still fails is reported by index with its exception, and the other shards are kept.
+Progress: every finished sample is counted by a small actor, so the bar moves per sample
+across the whole cluster (a retried shard's samples are counted once).
+
+Code travels with the job (``runtime_env`` ``py_modules``: ``tasks`` and ``fapl_jax``), so every
+node runs the driver's code; the other dependencies (the ``[tables]`` extra and Ray) must be
+installed on every node. ``--objects`` must be readable at the same path on every node; the
+grasp cache falls back to a node-local temp folder where ``--cache`` cannot be created.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+from . import feasibility as fz
+from . import generate as gen
+from .tables import samples_to_plans, samples_to_table
+
+POLL_SECONDS = 0.5
+_STATE: dict = {}
+
+
+class SampleCounter:
+    """Ray actor: the set of finished sample indices of each shard (idempotent under retries)."""
+
+    def __init__(self):
+        self.done: dict[int, set[int]] = {}
+
+    def add(self, shard: int, index: int) -> None:
+        self.done.setdefault(shard, set()).add(index)
+
+    def counts(self) -> dict[int, int]:
+        return {k: len(v) for k, v in self.done.items()}
+
+
+def _node_cache(cache: str) -> str:
+    """``cache`` if it can be created on this node, else a node-local temp folder (content-addressed)."""
+    try:
+        os.makedirs(cache, exist_ok=True)
+        return cache
+    except OSError:
+        return os.path.join(tempfile.gettempdir(), "fapl-jax-grasp-cache")
+
+
+def shard_task(init: tuple, job: tuple, counter) -> tuple[int, int, float, dict, dict]:
+    """Ray task: the samples of one shard -> (shard, samples, cpu seconds, table, plans)."""
+    if _STATE.get("init") != init:           # a worker process serves many shards: set up once
+        objects_dir, cache, *rest = init
+        gen._init_worker(objects_dir, _node_cache(cache), *rest)
+        _STATE["init"] = init
+    k, start, stop, _ = job
+    samples = gen.shard_samples(start, stop, on_sample=lambda i: counter.add.remote(k, i))
+    return (k, stop - start, float(sum(s.seconds for s in samples)), samples_to_table(samples),
+            samples_to_plans(samples, fz.NUM_SEGMENTS))
+
+
+def _import_ray():
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise ValueError('--backend ray needs Ray: pip install -e ".[ray]" (or use --backend local)') from None
+    return ray
+
+
+def _code_dirs() -> list[str]:
+    import fapl_jax
+    import tasks
+    return [os.path.dirname(tasks.__file__), os.path.dirname(fapl_jax.__file__)]
+
+
+def connect(address: str | None, num_cpus: int) -> bool:
+    """Join ``address`` or start a local cluster with ``num_cpus``; False if Ray was already up here."""
+    ray = _import_ray()
+    if ray.is_initialized():
+        return False
+    kw = {} if address else {"num_cpus": num_cpus}
+    try:
+        ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, logging_level="warning",
+                 runtime_env={"py_modules": _code_dirs()}, **kw)
+    except ConnectionError as e:
+        raise ValueError(f"--ray-address {address}: cannot connect ({str(e).splitlines()[0][:100]}); "
+                         f"start the head with `ray start --head` and pass its address") from None
+    return True
+
+
+def _failure(ray, job: tuple, err: Exception, retries: int) -> dict:
+    cause = getattr(err, "cause", None) if isinstance(err, ray.exceptions.RayTaskError) else None
+    e = cause if isinstance(cause, BaseException) else err
+    msg = (str(e).strip().splitlines() or [""])[0][:200]
+    return {"shard": job[0], "start": job[1], "stop": job[2], "attempts": retries + 1,
+            "error": f"{type(e).__name__}: {msg}"}
+
+
+def format_failure(f: dict) -> str:
+    """The one-line report of a failed shard."""
+    return (f"error: shard {f['shard']} (samples {f['start']}-{f['stop'] - 1}) failed after {f['attempts']} "
+            f"attempts: {f['error']}; the other shards are kept, rerun to retry it")
+
+
+def run_shards(a, jobs: list[tuple], init: tuple, bar, record, session: dict) -> list[dict]:
+    """Run ``jobs`` (shard, start, stop, out) as Ray tasks; write each finished shard and
+    ``record`` it. Returns the failed shards: [{shard, start, stop, attempts, error}]."""
+    ray = _import_ray()
+    started = connect(a.ray_address, a.workers)
+    try:
+        session["ray_cpus"] = int(ray.cluster_resources().get("CPU", 0))
+        counter = ray.remote(num_cpus=0)(SampleCounter).remote()
+        task = ray.remote(num_cpus=1, max_retries=a.ray_max_retries, retry_exceptions=True)(shard_task)
+        init_ref = ray.put(init)
+        pending = {task.remote(init_ref, job, counter): job for job in jobs}
+        size = {job[0]: job[2] - job[1] for job in jobs}
+        failures, finished, shown = [], 0, 0
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=POLL_SECONDS)
+            for ref in ready:
+                job = pending.pop(ref)
+                try:
+                    k, n, cpu, table, plans = ray.get(ref)
+                except ray.exceptions.RayError as err:
+                    failures.append(_failure(ray, job, err, a.ray_max_retries))
+                    continue
+                gen.write_shard(gen.shard_path(job[3], k), table, plans)
+                record((k, n, cpu))
+                finished += n
+            counts = ray.get(counter.counts.remote())
+            done = finished + sum(min(counts.get(job[0], 0), size[job[0]]) for job in pending.values())
+            if done != shown:              # finished shards + finished samples of running ones
+                bar.update(done - shown)
+                shown = done
+        return sorted(failures, key=lambda f: f["shard"])
+    finally:
+        if started:
+            ray.shutdown()
