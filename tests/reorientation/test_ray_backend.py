@@ -143,3 +143,8 @@ def test_bad_ray_flags_are_one_line_errors(tmp_path):
     assert r.returncode == 2 and "--ray-address needs --backend ray" in r.stderr
     r = _cli(FLAGS + ["--backend", "ray", "--ray-max-retries", "-1", "--out", str(tmp_path / "o")])
     assert r.returncode == 2 and "--ray-max-retries" in r.stderr
+    r = _cli(FLAGS + ["--backend", "ray", "--ray-address", "127.0.0.1:1", "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "error: --ray-address 127.0.0.1:1: nothing answers there (Connection refused); start the head with "
+        "`ray start --head --port 1` or fix the address"]
+    assert not (tmp_path / "o").exists()

@@ -78,6 +78,26 @@ def _code_dirs() -> list[str]:
     return [os.path.dirname(tasks.__file__), os.path.dirname(fapl_jax.__file__)]
 
 
+def check_flags(a) -> None:
+    """Fail fast, before any compute: Ray installed, ``--ray-address`` answering (ray.init would
+    retry an unreachable head for minutes). Raises a one-line ValueError."""
+    _import_ray()
+    if a.ray_address:
+        _check_reachable(a.ray_address)
+
+
+def _check_reachable(address: str) -> None:
+    import socket
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--ray-address {address!r}: expected HOST:PORT (the head's `ray start --head` address)")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as e:
+        raise ValueError(f"--ray-address {address}: nothing answers there ({e.strerror or e}); start the head "
+                         f"with `ray start --head --port {port}` or fix the address") from None
+
+
 def connect(address: str | None, num_cpus: int) -> bool:
     """Join ``address`` or start a local cluster with ``num_cpus``; False if Ray was already up here."""
     ray = _import_ray()
