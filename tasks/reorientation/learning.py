@@ -36,16 +36,28 @@ class Geometry:
 
 
 def load_geometry(manifest: dict) -> Geometry:
-    """Clouds of the objects the tables were generated with (built-in set, hash-checked)."""
-    from tasks.reorientation.selfassess.objects import get_objects, object_set_hash
+    """Clouds of the objects the tables were generated with: the shipped clouds where their
+    object set hash matches (NumPy only), else sampled from the meshes (hash-checked)."""
+    from tasks.reorientation import clouds
 
+    pts = clouds.load(manifest)
+    if pts is None:
+        pts = _mesh_points(manifest)
+    return Geometry(points=pts, groups=networks.grouping_indices(pts))
+
+
+def _mesh_points(manifest: dict) -> np.ndarray:
+    try:
+        from tasks.reorientation.selfassess.objects import get_objects, object_set_hash
+    except ModuleNotFoundError as exc:
+        raise UserError(f"the tables' objects have no stored clouds and sampling their meshes needs "
+                        f"{exc.name}: pip install -e \".[tables]\"") from None
     source = manifest.get("objects_source", "")
     objects = get_objects(None if str(source).startswith("built-in") else source)
     if object_set_hash(objects) != manifest.get("object_set_hash"):
         raise UserError("the reorientation tables were generated from other object meshes than "
                         f"{source!r} gives now: regenerate the tables or restore the meshes")
-    pts = object_points([o.mesh for o in objects])
-    return Geometry(points=pts, groups=networks.grouping_indices(pts))
+    return object_points([o.mesh for o in objects])
 
 
 def rewards(table: dict, c_ref: float) -> np.ndarray:
