@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fapl_jax import sharding
 from fapl_jax.episode import Policy, rollout
 from fapl_jax.metrics import summarize
 from fapl_jax.spec import EpisodeSpec
@@ -76,6 +77,8 @@ def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
         seed_keys = jax.random.split(k, methods[name].num_seeds)
         keys[name] = jax.vmap(lambda sk: jax.random.split(sk, n)[wrap])(seed_keys)
     padded = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[wrap], samples)
+    mesh = sharding.mesh_for(size)  # the (padded) sample axis over the devices
+    padded, keys = sharding.shard(padded, mesh), sharding.shard(keys, mesh, axis=1)
     params = {n_: methods[n_].params for n_ in names}
     out = _compiled_run_all(spec, methods)(params, padded, keys)
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :n], out)

@@ -1,0 +1,55 @@
+"""fapl_jax.sharding: seeds and samples over 2 host devices give results identical to 1 device."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from fapl_jax import sharding
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_case(tmp_path, devices: int) -> dict:
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=" ".join(flags + [f"--xla_force_host_platform_device_count={devices}"]))
+    out = tmp_path / f"case{devices}.npz"
+    r = subprocess.run([sys.executable, str(ROOT / "tests" / "sharding_case.py"), str(out)], env=env,
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    with np.load(out) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_two_host_devices_give_bit_identical_training_and_evaluation(tmp_path):
+    one, two = _run_case(tmp_path, 1), _run_case(tmp_path, 2)
+    placed = {k: int(v) for k, v in two.items() if k.startswith("devices:")}
+    assert placed and all(v == 2 for v in placed.values()), placed        # really laid out on 2
+    assert all(int(v) == 1 for k, v in one.items() if k.startswith("devices:"))
+    keys = [k for k in one if not k.startswith("devices:")]
+    assert sorted(keys) == sorted(k for k in two if not k.startswith("devices:"))
+    tasks = {k.split("[")[0] for k in keys}
+    assert tasks == {"classification-fmp2", "reorientation-fmp1", "reorientation-fmp2", "localization-fmp1"}
+    differ = [k for k in keys if one[k].dtype != two[k].dtype or one[k].tobytes() != two[k].tobytes()]
+    assert differ == []
+    assert sum("passed" in k for k in keys) == 12                      # RE, SP, FA rollouts per task
+
+
+def test_mesh_uses_the_most_devices_that_divide_the_axis():
+    devs = ["a", "b", "c", "d"]
+    assert sharding.mesh_for(8, devs).size == 4
+    assert sharding.mesh_for(6, devs).size == 3
+    assert sharding.mesh_for(5, devs) is None                           # prime: one device
+    assert sharding.mesh_for(3, devs[:2]) is None
+
+
+def test_one_device_leaves_inputs_alone():
+    x = {"a": np.arange(4.0)}
+    if len(jax.devices()) == 1:
+        assert sharding.mesh_for(4) is None
+    assert sharding.shard(x, None) is x and sharding.replicate(x, None) is x
