@@ -1,9 +1,10 @@
 """The table generator's shards as Ray tasks (``--backend ray``): one cluster, the same shard files.
 
 Each shard runs the generator's own pure job (`generate.shard_samples`; sample ``i`` depends
-only on (seed, split, i)) as a Ray task with one CPU and returns its table. The driver writes
-the shard files (plans, then table) with the local backend's writer, so workers need no shared filesystem, and
-resume, ``--merge-partial`` and the manifest behave exactly as with ``--backend local``.
+only on (seed, split, i)) as a Ray task with one CPU and returns its table and plans. The
+driver writes the shard files with the local backend's writer (`generate.write_shard`), so
+workers need no shared filesystem, and resume, ``--merge-partial`` and the manifest behave
+exactly as with ``--backend local``.
 
 Faults: a task whose worker dies (killed, out of memory, node lost) or that raises is retried
 up to ``--ray-max-retries`` times; recomputing a shard gives the same samples. A shard that
