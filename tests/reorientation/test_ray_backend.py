@@ -28,7 +28,7 @@ TIMED = {"cpu_seconds"}         # measured CPU time: the one field that is not a
 
 def _cli(args):
     return subprocess.run([sys.executable, "-m", "tasks.reorientation.generate", *args],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=1500)
 
 
 def _same_table(a, b):

@@ -28,6 +28,7 @@ from . import generate as gen
 from .tables import samples_to_plans, samples_to_table
 
 POLL_SECONDS = 0.5
+START_ATTEMPTS = 3       # Ray gives its raylet 30 s to start; a loaded machine can miss that
 _STATE: dict = {}
 
 
@@ -105,13 +106,19 @@ def connect(address: str | None, num_cpus: int) -> bool:
     if ray.is_initialized():
         return False
     kw = {} if address else {"num_cpus": num_cpus}
-    try:
-        ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, logging_level="warning",
-                 runtime_env={"py_modules": _code_dirs()}, **kw)
-    except ConnectionError as e:
-        raise ValueError(f"--ray-address {address}: cannot connect ({str(e).splitlines()[0][:100]}); "
-                         f"start the head with `ray start --head` and pass its address") from None
-    return True
+    for attempt in range(1 if address else START_ATTEMPTS):
+        try:
+            ray.init(address=address or "local", include_dashboard=False, log_to_driver=False,
+                     logging_level="warning", runtime_env={"py_modules": _code_dirs()}, **kw)
+            return True
+        except ConnectionError as e:
+            raise ValueError(f"--ray-address {address}: cannot connect ({str(e).splitlines()[0][:100]}); "
+                             f"start the head with `ray start --head` and pass its address") from None
+        except Exception as e:  # noqa: BLE001 -- Ray raises a bare Exception when its raylet starts too slowly
+            ray.shutdown()
+            why = (str(e).splitlines() or [type(e).__name__])[0][:120]
+    raise ValueError(f"--backend ray: a local Ray cluster did not start in {START_ATTEMPTS} tries ({why}); "
+                     f"retry on a less loaded machine, or use --backend local")
 
 
 def _failure(ray, job: tuple, err: Exception, retries: int) -> dict:
