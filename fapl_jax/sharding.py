@@ -4,7 +4,9 @@ A 1-D mesh with axis ``"d"`` over ``jax.devices()``: the batched axis of an arra
 axis of DQN's keys and state, the sample axis of evaluation inputs) is placed with
 ``NamedSharding(mesh, P(..., "d"))``, everything else is replicated, and ``jit`` partitions the
 vmapped work so that each device runs its block. Seeds and samples never interact inside
-those computations, so the results are bit-identical to one device (tests check it under
+those computations, so each result is that of one device: evaluation rollouts bit for bit;
+trained parameters bit for bit where XLA compiles a device's smaller seed batch with the same
+kernels, else within rounding (tests/test_sharding.py, under
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``).
 
 The mesh spans the largest number of visible devices that divides the axis (3 seeds on 2

@@ -1,6 +1,6 @@
 """Run in a subprocess by test_sharding.py: every task's tiny DQN + evaluation, saved to an npz.
 
-    XLA_FLAGS=--xla_force_host_platform_device_count=2 python tests/sharding_case.py OUT.npz
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python tests/sharding_case.py OUT.npz [CASE ...]
 
 For each task (classification FMP-2, reorientation FMP-1 and FMP-2, localization FMP-1 on a
 16 x 16 map) it trains 2 seeds with `fapl_jax.sharding.train_seeds` and evaluates RE, SP and
@@ -46,10 +46,12 @@ def _cases(rng):
         loc.DEFAULT_DQN, loc_samples
 
 
-def main(out: str) -> None:
+def main(out: str, only: list[str]) -> None:
     rng = np.random.default_rng(0)
     arrays, devices = {}, {}
     for name, spec, qf, base, samples in _cases(rng):
+        if only and name not in only:
+            continue
         cfg = dataclasses.replace(base, **TINY)
         keys = jax.random.split(jax.random.PRNGKey(3), SEEDS)
         params, hist = sharding.train_seeds(dqn.make_train(spec, qf, cfg), keys, samples)
@@ -68,4 +70,4 @@ def main(out: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], sys.argv[2:])
