@@ -16,7 +16,8 @@ pass table correlated with pi0's logits) and three policies:
 
 Every peer is checked to take exactly the engine's live actions (RE's peers are fed the
 engine's ranks for that check; their timed run draws its own with NumPy). Times are the
-best of ``--repeats`` interleaved runs; steps = trials taken. Then DQN updates/s (A = 25).
+best of ``--repeats`` interleaved runs, both wall time and process CPU time (all threads;
+on a shared machine the fair measure of work); steps = trials taken. Then DQN updates/s.
 The last line printed is a JSON object with every rate and ratio.
 """
 
@@ -201,17 +202,21 @@ def fused_argmax(prior, passed):
 
 # ------------------------------------------------------------------------------- timing
 
-def best_times(fns: dict, repeats: int) -> dict:
-    """Best wall time of each zero-argument function over interleaved repeats (warm)."""
+def best_times(fns: dict, repeats: int) -> tuple[dict, dict]:
+    """Best wall time and best process CPU time (all threads) of each zero-argument function
+    over interleaved repeats (warm). On a shared machine wall time measures contention as
+    much as work; CPU seconds count the work (XLA's threads included)."""
     for f in fns.values():
         jax.block_until_ready(f())
-    best = {name: float("inf") for name in fns}
+    wall = {name: float("inf") for name in fns}
+    cpu = dict(wall)
     for _ in range(repeats):
         for name, f in fns.items():
-            start = time.perf_counter()
+            w, c = time.perf_counter(), time.process_time()
             jax.block_until_ready(f())
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
+            wall[name] = min(wall[name], time.perf_counter() - w)
+            cpu[name] = min(cpu[name], time.process_time() - c)
+    return wall, cpu
 
 
 def agree(engine_out, peer_out) -> float:
@@ -250,32 +255,37 @@ def bench_actions(a: int, args, key, res: dict) -> None:
         if name == "sp":
             fns["fused_topk"] = lambda: fused_topk(samples["obs"]["prior"], passed)
             fns["fused_argmax"] = lambda: fused_argmax(samples["obs"]["prior"], passed)
-        secs = best_times(fns, args.repeats)
+        wall, cpu = best_times(fns, args.repeats)
         steps = float(np.asarray(out[0]).sum())
         start = time.perf_counter()
         loop_out = per_episode_loop(name, samples, loop_n, **loop_kw)
         loop_rate = float(loop_out[0].sum()) / (time.perf_counter() - start)
         tag = f"{name}_A{a}"
-        r = {"engine": steps / secs["engine"], "numpy": steps / secs["numpy"], "loop": loop_rate}
-        if name == "re":  # NumPy's own draws take their own number of steps
-            r["numpy"] = float(np_timed()[0].sum()) / secs["numpy"]
+        np_steps = float(np_timed()[0].sum()) if name == "re" else steps  # its own draws
+        for clock, secs in (("", wall), ("cpu_", cpu)):
+            r = {"engine": steps / secs["engine"], "numpy": np_steps / secs["numpy"]}
+            if name == "sp":
+                r["fused"] = steps / min(secs["fused_topk"], secs["fused_argmax"])
+                res[f"{tag}_{clock}engine_over_fused"] = r["engine"] / r["fused"]
+            res.update({f"{tag}_{clock}{k}_steps_per_s": v for k, v in r.items()})
+            res[f"{tag}_{clock}engine_over_numpy"] = r["engine"] / r["numpy"]
+        res[f"{tag}_loop_steps_per_s"] = loop_rate
+        res[f"{tag}_engine_over_loop"] = res[f"{tag}_engine_steps_per_s"] / loop_rate
         checks = {"numpy": agree(out, np_check()), "loop": agree(out, loop_out)}
         if name == "sp":
             for f in ("fused_topk", "fused_argmax"):
                 trials = np.asarray(fns[f]())
                 checks[f] = float((trials == np.asarray(out[0])).mean())
-            r["fused"] = steps / min(secs["fused_topk"], secs["fused_argmax"])
-            res[f"{tag}_engine_over_fused"] = r["engine"] / r["fused"]
-        res.update({f"{tag}_{k}_steps_per_s": v for k, v in r.items()})
-        res[f"{tag}_engine_over_numpy"] = r["engine"] / r["numpy"]
-        res[f"{tag}_engine_over_loop"] = r["engine"] / r["loop"]
         res.update({f"{tag}_agreement_{k}": v for k, v in checks.items()})
-        fused = (f", fused {r['fused']:.3g} ({100 * res[f'{tag}_engine_over_fused']:.0f}% of it)"
-                 if name == "sp" else "")
-        print(f"{name:>3} A={a:<5} N={n:<7} engine {r['engine']:.3g} steps/s, numpy "
-              f"{r['numpy']:.3g} ({res[f'{tag}_engine_over_numpy']:.2f}x){fused}, loop "
-              f"{r['loop']:.3g} ({res[f'{tag}_engine_over_loop']:.0f}x); agreement "
-              + ", ".join(f"{k} {v:.4f}" for k, v in checks.items()), flush=True)
+        line = f"{name:>3} A={a:<5} N={n:<7}"
+        for clock, label in (("", "wall"), ("cpu_", "cpu")):
+            g = lambda k: res[f"{tag}_{clock}{k}"]
+            line += (f" | {label}: engine {g('engine_steps_per_s'):.3g} steps/s, numpy "
+                     f"{g('numpy_steps_per_s'):.3g} ({g('engine_over_numpy'):.2f}x)")
+            if name == "sp":
+                line += f", fused {100 * g('engine_over_fused'):.0f}%"
+        print(line + f" | loop {loop_rate:.3g} ({res[f'{tag}_engine_over_loop']:.0f}x); "
+              "agreement " + ", ".join(f"{k} {v:.4f}" for k, v in checks.items()), flush=True)
 
 
 def bench_dqn(args, key, res: dict) -> None:
@@ -287,7 +297,7 @@ def bench_dqn(args, key, res: dict) -> None:
     for seeds in (1, 5):
         run = jax.jit(jax.vmap(train, in_axes=(0, None)))
         keys = jax.random.split(key, seeds)
-        secs = best_times({"dqn": lambda: run(keys, samples)}, 1)["dqn"]
+        secs = best_times({"dqn": lambda: run(keys, samples)}, 1)[0]["dqn"]
         res[f"dqn_updates_per_s_{seeds}seed" + ("s" if seeds > 1 else "")] = (
             seeds * cfg.num_updates / secs)
     print(f"DQN (FMP-2 GRU, A = 25, batch 128 episodes): 1 seed "

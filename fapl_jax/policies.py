@@ -18,16 +18,20 @@ from fapl_jax.episode import Policy
 Array = jax.Array
 
 
-def masked_argmax(scores: Array, tried: Array) -> Array:
-    """argmax over untried actions. scores: [A] float, tried: [A] bool -> [] int32.
+def _floor_nan(scores: Array) -> Array:
+    """NaN and -inf become the lowest finite value: they rank below every other score (tied
+    with it), and -inf stays free to mark tried actions, which then never win."""
+    low = jnp.finfo(scores.dtype).min
+    return jnp.where(jnp.isnan(scores) | (scores == -jnp.inf), low, scores)
 
-    NaN scores rank below every number; with no number left among the untried actions the
-    first untried action is taken (a tried one only when all are tried).
+
+def masked_argmax(scores: Array, tried: Array) -> Array:
+    """argmax over untried actions (ties: lowest index). scores: [A] float, tried: [A] bool.
+
+    NaN and -inf count as the lowest finite score, so a tried action is taken only when
+    every action is tried. -> [] int32.
     """
-    masked = jnp.where(tried | jnp.isnan(scores), -jnp.inf, scores)
-    best = jnp.argmax(masked)
-    # Every untried score is -inf or NaN: argmax fell on index 0, which may be tried.
-    return jnp.where(tried[best], jnp.argmax(~tried), best).astype(jnp.int32)
+    return jnp.argmax(jnp.where(tried, -jnp.inf, _floor_nan(scores))).astype(jnp.int32)
 
 
 def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Array:
@@ -35,14 +39,13 @@ def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Arra
 
     Q-policies break ties by pi0's scores: e.g. classification's FMP-1, Q = softmax(pi0) * m,
     underflows to exact zeros far down pi0's ranking, where plain argmax would take the lowest
-    index instead of pi0's next choice. NaN ranks below every number in both; a tried action
-    is taken only when all are tried. scores, tiebreak: [A] float, tried: [A] bool.
+    index instead of pi0's next choice. NaN and -inf count as the lowest finite value in
+    both, so a tried action is taken only when all are tried (a NaN Q-network falls back to
+    pi0's order). scores, tiebreak: [A] float, tried: [A] bool -> [] int32.
     """
-    masked = jnp.where(tried | jnp.isnan(scores), -jnp.inf, scores)
+    masked = jnp.where(tried, -jnp.inf, _floor_nan(scores))
     best = (masked == masked.max()) & ~tried
-    pick = jnp.argmax(jnp.where(best & ~jnp.isnan(tiebreak), tiebreak, -jnp.inf))
-    return jnp.where(best[pick], pick, masked_argmax(jnp.zeros_like(scores), ~best | tried)
-                     ).astype(jnp.int32)
+    return jnp.argmax(jnp.where(best, _floor_nan(tiebreak), -jnp.inf)).astype(jnp.int32)
 
 
 def random_untried(key: Array, tried: Array) -> Array:
@@ -80,13 +83,18 @@ def nth_untried(tried: Array, rank: Array) -> Array:
 
 
 def _nth_not_in(chosen: list[Array], rank: Array) -> Array:
-    """The ``rank``-th action not in ``chosen`` (distinct ints), in index order: walk the
-    chosen ones in increasing order and step over each at or below the running answer."""
+    """The ``rank``-th (0-based) action not in ``chosen`` (distinct ints), in index order.
+
+    It is the least x with x = rank + #{c in chosen: c <= x}; iterating that map from rank
+    climbs to it monotonically, stepping over at least one chosen action per change, so
+    len(chosen) rounds reach it (no sort: small sorts are slow under vmap on XLA CPU).
+    """
     if not chosen:
         return rank
+    c = jnp.stack(chosen)
     index = rank
-    for c in jnp.sort(jnp.stack(chosen)):
-        index = index + (c <= index)
+    for _ in chosen:
+        index = rank + (c <= index).sum().astype(rank.dtype)
     return index
 
 
@@ -148,7 +156,7 @@ def stable_top_k(scores: Array, k: int) -> Array:
     XLA CPU's top_k does not keep equal scores in index order, so: the k-th largest value v
     from top_k; every score above v is in (fewer than k of them); the rest are the lowest
     indices scoring exactly v (a second top_k, on -index where the score is v); then a
-    stable sort of the k pairs by (-score, index). No NaN in ``scores``.
+    stable sort of the k pairs by (-score, index). No NaN in ``scores``; A < 2^24.
     """
     values, index = jax.lax.top_k(scores, k)
     v = values[-1]
@@ -167,26 +175,22 @@ SP_TOPK_FROM = 128  # from this many actions on, SP's plan is one lax.top_k (see
 
 
 def _sp_plan(params, obs, key, num_trials):
-    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN ranked last.
+    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN/-inf lowest.
 
     Up to SP_TOPK_FROM actions: the argmax repeated on scores with the chosen actions set to
-    -inf (when only -inf is left, the first action not chosen yet, as ``masked_argmax``).
-    From there on: ``lax.top_k`` once (stable: equal scores in index order), which beats T
-    argmaxes over long rows on XLA CPU (benchmarks/episodes.py). NaN -> -inf and -0 -> +0
-    first, so both orders are exactly the argmax's.
+    -inf (measured 1.6x faster than re-masking with ``tried``). From there on: one
+    ``stable_top_k``, which beats T argmaxes over long rows on XLA CPU
+    (benchmarks/episodes.py). -0 -> +0 first, so both orders are exactly the argmax's.
     """
     prior = obs["prior"]
-    scores = jnp.where(jnp.isnan(prior), -jnp.inf, prior) + 0.0
+    scores = _floor_nan(prior) + 0.0
     if prior.shape[-1] >= SP_TOPK_FROM:
         return stable_top_k(scores, num_trials)
     iota = jnp.arange(prior.shape[-1])
     actions = []
     for _ in range(num_trials):
-        best = jnp.argmax(scores).astype(jnp.int32)
-        if actions:
-            best = jnp.where(scores[best] == -jnp.inf, _nth_not_in(actions, jnp.int32(0)), best)
-        actions.append(best.astype(jnp.int32))
-        scores = jnp.where(iota == best, -jnp.inf, scores)
+        actions.append(jnp.argmax(scores).astype(jnp.int32))
+        scores = jnp.where(iota == actions[-1], -jnp.inf, scores)
     return jnp.stack(actions)
 
 

@@ -203,3 +203,16 @@ def test_lpre_after_the_first_trial_is_uniform(no_pass_samples):
     counts = np.bincount(second_rel, minlength=A)
     assert counts[0] == 0
     assert np.abs(counts[1:] - N / (A - 1)).max() < 4 * np.sqrt(N / (A - 1)), counts
+
+
+def test_nth_not_in_matches_brute_force():
+    rng = np.random.default_rng(0)
+    fn = jax.jit(lambda c, r: policies._nth_not_in(list(c), r))
+    for size in range(1, 7):
+        for _ in range(20):
+            chosen = rng.choice(12, size, replace=False).astype(np.int32)
+            free = np.setdiff1d(np.arange(12), chosen)
+            for rank in range(len(free)):
+                assert int(fn(jnp.asarray(chosen), jnp.int32(rank))) == free[rank]
+    tried = jnp.zeros(12, bool).at[jnp.array([0, 3, 4])].set(True)
+    assert [int(policies.nth_untried(tried, jnp.int32(r))) for r in range(3)] == [1, 2, 5]
