@@ -203,19 +203,21 @@ def fused_argmax(prior, passed):
 # ------------------------------------------------------------------------------- timing
 
 def best_times(fns: dict, repeats: int) -> tuple[dict, dict]:
-    """Best wall time and best process CPU time (all threads) of each zero-argument function
-    over interleaved repeats (warm). On a shared machine wall time measures contention as
-    much as work; CPU seconds count the work (XLA's threads included)."""
+    """Best wall time and best CPU time of each zero-argument function over interleaved
+    repeats (warm). On a shared machine wall time measures contention as much as work; CPU
+    seconds count the work: the whole process's (XLA's threads, and any spinning, included)
+    for JAX, the calling thread's for the single-threaded NumPy peer ("numpy")."""
     for f in fns.values():
         jax.block_until_ready(f())
     wall = {name: float("inf") for name in fns}
     cpu = dict(wall)
     for _ in range(repeats):
         for name, f in fns.items():
-            w, c = time.perf_counter(), time.process_time()
+            clock = time.thread_time if name == "numpy" else time.process_time
+            w, c = time.perf_counter(), clock()
             jax.block_until_ready(f())
             wall[name] = min(wall[name], time.perf_counter() - w)
-            cpu[name] = min(cpu[name], time.process_time() - c)
+            cpu[name] = min(cpu[name], clock() - c)
     return wall, cpu
 
 
@@ -249,6 +251,8 @@ def bench_actions(a: int, args, key, res: dict) -> None:
                 lambda: numpy_gru(gru_params, prior, feats, passed), {"params": gru_params}),
     }
     for name, (policy, params, np_timed, np_check, loop_kw) in cases.items():
+        if name not in args.policies.split(","):
+            continue
         run = engine(spec, policy, params)
         out = run(samples, k_roll)
         fns = {"engine": lambda: run(samples, k_roll), "numpy": np_timed}
@@ -310,6 +314,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cells", type=int, default=1 << 22, help="N * A per table")
     ap.add_argument("--actions", default=",".join(map(str, ACTIONS)))
+    ap.add_argument("--policies", default="sp,re,gru")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--loop-steps", type=int, default=6000, help="trials of the Python loop")
     ap.add_argument("--dqn-updates", type=int, default=300, help="0 skips the DQN part")

@@ -6,7 +6,8 @@ Short measurement runs on random inputs of the real shapes (128 x 128 maps, the 
 NetConfig/Pi0Config/DQN config; costs do not depend on the values): ``--bc-steps`` Adam
 steps of pi0 BC (batch 16) after a warm-up pass, scaled to one epoch of the default data
 (24 maps x 160 poses); ``--dqn-updates`` DQN updates of each FA head (k = 15, 1 seed) after
-a compiling run. The machine may be shared: the load average is printed. Last line JSON.
+a compiling run. Wall and process CPU seconds (the machine may be shared: the load
+average is printed). Last line JSON.
 """
 
 from __future__ import annotations
@@ -29,6 +30,13 @@ from fapl_jax import dqn  # noqa: E402
 from tasks.localization import data, pi0, task  # noqa: E402
 
 
+def _timed(fn, count: int) -> tuple[float, float]:
+    """(wall, process CPU) seconds per unit of one warm call of fn doing ``count`` units."""
+    w, c = time.perf_counter(), time.process_time()
+    jax.block_until_ready(fn())
+    return (time.perf_counter() - w) / count, (time.process_time() - c) / count
+
+
 def bc_seconds_per_step(key, steps: int) -> float:
     dcfg, ncfg, bcfg = data.DataConfig(), pi0.NetConfig(), pi0.Pi0Config()
     size, n = dcfg.size, steps * bcfg.batch_size
@@ -39,9 +47,7 @@ def bc_seconds_per_step(key, steps: int) -> float:
     map_index = jnp.arange(n) % 4
     train = pi0.make_bc_train(ncfg, dataclasses.replace(bcfg, epochs=1), size, n)
     jax.block_until_ready(train(key, maps, map_index, poses, scans))  # compile
-    start = time.perf_counter()
-    jax.block_until_ready(train(key, maps, map_index, poses, scans))
-    return (time.perf_counter() - start) / steps
+    return _timed(lambda: train(key, maps, map_index, poses, scans), steps)
 
 
 def dqn_seconds_per_update(key, method: str, updates: int) -> float:
@@ -61,9 +67,7 @@ def dqn_seconds_per_update(key, method: str, updates: int) -> float:
                            in_axes=(0, None)))
     keys = jax.random.split(key, 1)
     jax.block_until_ready(run(keys, samples))  # compile
-    start = time.perf_counter()
-    jax.block_until_ready(run(keys, samples))
-    return (time.perf_counter() - start) / updates
+    return _timed(lambda: run(keys, samples), updates)
 
 
 def main() -> None:
@@ -79,16 +83,19 @@ def main() -> None:
     dcfg, bcfg = data.DataConfig(), pi0.Pi0Config()
     steps_per_epoch = dcfg.pi0_maps * dcfg.pi0_poses_per_map // bcfg.batch_size
     if args.bc_steps > 0:
-        s = bc_seconds_per_step(key, args.bc_steps)
+        s, c = bc_seconds_per_step(key, args.bc_steps)
         res.update(bc_seconds_per_step=s, bc_seconds_per_epoch=s * steps_per_epoch,
-                   bc_steps_per_epoch=steps_per_epoch)
+                   bc_cpu_seconds_per_epoch=c * steps_per_epoch, bc_steps_per_epoch=steps_per_epoch)
         print(f"pi0 BC: {s:.3f} s/step (batch {bcfg.batch_size}), {s * steps_per_epoch:.0f} "
-              f"s/epoch ({steps_per_epoch} steps)", flush=True)
+              f"s/epoch ({steps_per_epoch} steps), {c * steps_per_epoch:.0f} CPU-s/epoch",
+              flush=True)
     if args.dqn_updates > 0:
         for method in args.methods.split(","):
-            s = dqn_seconds_per_update(key, method, args.dqn_updates)
+            s, c = dqn_seconds_per_update(key, method, args.dqn_updates)
             res[f"dqn_seconds_per_update_{method}"] = s
-            print(f"DQN {method} (k = 15, 1 seed): {s:.3f} s/update", flush=True)
+            res[f"dqn_cpu_seconds_per_update_{method}"] = c
+            print(f"DQN {method} (k = 15, 1 seed): {s:.3f} s/update, {c:.3f} CPU-s/update",
+                  flush=True)
     res["load_avg_1min_at_end"] = os.getloadavg()[0]
     print(json.dumps(res))
 

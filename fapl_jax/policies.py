@@ -125,7 +125,7 @@ def _random_trial(key: Array, tried: Array) -> Array:
 def random_exploration() -> Policy:
     """RE: uniform among untried actions at every trial.
 
-    One key per episode: trial t draws a uniform rank in [0, A - t) from fold_in(key, t) and
+    One key per episode: trial t draws a uniform rank in [0, A - t) (``uniform_rank``) and
     takes the untried action of that rank, so the T actions are a uniform ordered draw
     without replacement, made in O(T^2) by ``plan`` (no per-action random numbers).
     """
@@ -150,42 +150,15 @@ def learned_then_random() -> Policy:
     return _stateless(select, True, plan=plan, episode_key=True)
 
 
-def stable_top_k(scores: Array, k: int) -> Array:
-    """Indices of the k largest scores, ties in index order (as repeated argmax). [A] -> [k].
-
-    XLA CPU's top_k does not keep equal scores in index order, so: the k-th largest value v
-    from top_k; every score above v is in (fewer than k of them); the rest are the lowest
-    indices scoring exactly v (a second top_k, on -index where the score is v); then a
-    stable sort of the k pairs by (-score, index). No NaN in ``scores``; A < 2^24.
-    """
-    values, index = jax.lax.top_k(scores, k)
-    v = values[-1]
-    iota = jnp.arange(scores.shape[-1])
-    at_v = jax.lax.top_k(jnp.where(scores == v, -iota.astype(jnp.float32), -jnp.inf), k)[1]
-    above = values > v
-    n_above = above.sum()
-    slot = jnp.arange(k)
-    # Slots 0..n_above-1 take the ones above v (top_k lists them first), the rest at_v[0..].
-    pick = jnp.where(slot < n_above, index, at_v[jnp.maximum(slot - n_above, 0)])
-    keys = jnp.where(slot < n_above, -values, -v)
-    return jax.lax.sort((keys, pick.astype(jnp.int32)), num_keys=2)[1]
-
-
-SP_TOPK_FROM = 128  # from this many actions on, SP's plan is one lax.top_k (see _sp_plan)
-
-
 def _sp_plan(params, obs, key, num_trials):
     """SP's T actions as ``select`` takes them: ties to the lowest index, NaN/-inf lowest.
 
-    Up to SP_TOPK_FROM actions: the argmax repeated on scores with the chosen actions set to
-    -inf (measured 1.6x faster than re-masking with ``tried``). From there on: one
-    ``stable_top_k``, which beats T argmaxes over long rows on XLA CPU
-    (benchmarks/episodes.py). -0 -> +0 first, so both orders are exactly the argmax's.
+    The argmax repeated on scores with the chosen actions set to -inf (measured 1.6x faster
+    than re-masking with ``tried``). Not ``lax.top_k``: XLA CPU's top_k does not keep equal
+    scores in index order, and every exact repair measured was slower than T argmaxes.
     """
     prior = obs["prior"]
-    scores = _floor_nan(prior) + 0.0
-    if prior.shape[-1] >= SP_TOPK_FROM:
-        return stable_top_k(scores, num_trials)
+    scores = _floor_nan(prior)
     iota = jnp.arange(prior.shape[-1])
     actions = []
     for _ in range(num_trials):

@@ -64,28 +64,33 @@ def _paper(values: tuple | None, idx: tuple[int, ...]) -> str:
 
 def summary_lines(results: dict[str, dict], seconds: dict[str, float]) -> list[str]:
     """The one-screen summary of the three tasks' results.json beside the paper."""
-    from tasks.classification.cli import PAPER_TABLE_I
-    from tasks.localization.cli import PAPER
-    from tasks.reorientation.cli import PAPER_TABLE_III
+    from tasks.classification.cli import ORDER as C_ORDER, PAPER_TABLE_I
+    from tasks.localization.cli import ORDER as L_ORDER, PAPER
+    from tasks.reorientation.cli import ORDER as R_ORDER, PAPER_TABLE_III
+
+    ordered = lambda methods, order: [n for n in order if n in methods] + sorted(
+        n for n in methods if n not in order)
 
     lines = []
     c = results["classification"]
     lines += [f"Classification ({c['split']}, {c['num_samples']} samples, {c['num_actions']} "
               f"actions; {seconds['classification']:.0f} s)   tsr/%   tns   | paper tsr / tns"]
-    for name, s in c["methods"].items():
+    for name in ordered(c["methods"], C_ORDER):
+        s = c["methods"][name]
         lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'])}   | "
                      f"{_paper(PAPER_TABLE_I.get(name), (0, 1))}")
     r = results["reorientation"]
     lines += [f"Reorientation ({r['num_samples']} test samples; "
               f"{seconds['reorientation']:.0f} s)   tsr/%   tns 100/pc | paper tsr / 100/pc / tns"]
-    for name, s in r["methods"].items():
+    for name in ordered(r["methods"], R_ORDER):
+        s = r["methods"][name]
         lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'], s['pc_inv'])} | "
                      f"{_paper(PAPER_TABLE_III.get(name), (0, 1, 2))}")
     loc = results["localization"]
     ks = sorted(loc["k"], key=int)
     lines += [f"Localization (avg of the sequences; {seconds['localization']:.0f} s)  "
               + "   ".join(f"k={k}: tsr/% tns" for k in ks) + " | paper tsr / tns per k"]
-    names = list(loc["k"][ks[-1]]["average"]["methods"])
+    names = ordered(loc["k"][ks[-1]]["average"]["methods"], L_ORDER)
     for name in names:
         cells, paper = [], []
         for k in ks:
@@ -100,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     out = Path(args.out)
     results, seconds = {}, {}
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     try:
         for name in TASK_ORDER:
             results[name], seconds[name] = _run_task(name, args.seed, out)
@@ -110,6 +115,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print("\n".join(summary_lines(results, seconds)))
-    print(f"all tables re-evaluated in {time.perf_counter() - started:.0f} s; "
-          f"results.json per task in {out}/")
+    print(f"all tables re-evaluated in {time.perf_counter() - started:.0f} s "
+          f"({time.process_time() - cpu_started:.0f} CPU-s); results.json per task in {out}/")
     return 0

@@ -272,7 +272,7 @@ def test_rollout_equals_stepwise_reference_for_every_policy(memory, wide):
 @pytest.mark.parametrize("name,a", [("RE", 7), ("LPRE", 7), ("SP", 7), ("SP", 130)])
 def test_plan_equals_select_with_ties_and_nan(name, a):
     """A policy's plan takes exactly the actions its select takes while every trial fails
-    (pi0 with ties, -0.0 and NaN; SP at 130 actions uses lax.top_k)."""
+    (pi0 with ties, -0.0 and NaN)."""
     from fapl_jax.episode import _planned, _select_failing
 
     n = 512 if a < 100 else 64
