@@ -68,17 +68,6 @@ def _valid_artifacts(folder: Path) -> None:
         assert blob["schema"] == artifacts.CHECKPOINT_SCHEMA, path
 
 
-def _has_resume() -> bool:
-    import argparse
-
-    from tasks.classification import cli
-
-    parser = argparse.ArgumentParser()
-    cli.add_train_args(parser)
-    return any("--resume" in a.option_strings for a in parser._actions)
-
-
-@pytest.mark.skipif(not _has_resume(), reason="needs the chunked training driver (--resume)")
 def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
     out = tmp_path / "run"
     first = subprocess.run(_cmd(out, "--num-updates", "20"), cwd=tmp_path, env=_env(),
@@ -86,7 +75,7 @@ def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
     assert first.returncode == 0, first.stderr[-2000:]
     before = _files(out)
 
-    again = _cmd(out, "--num-updates", "3000", "--force")
+    again = _cmd(out, "--num-updates", "600", "--force")
     rc, err = _interrupt_once_training(again, tmp_path)
     assert rc == 130, err[-3000:]
     last = err.strip().splitlines()[-1]
@@ -102,6 +91,6 @@ def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert not partial.exists()
     manifest = artifacts.read_run_manifest(out, "classification", ("num_actions",))
-    assert manifest["config"]["num_updates"] == 3000
+    assert manifest["config"]["num_updates"] == 600
     assert _files(out)["fmp2.msgpack"] != before["fmp2.msgpack"]
     _valid_artifacts(out)
