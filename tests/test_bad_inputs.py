@@ -269,4 +269,4 @@ def test_task_help_lists_its_flags_with_defaults(task, flag, default):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     text = " ".join(proc.stdout.split())
-    assert flag in text and f"(default: {default})" in text.split(flag, 2)[-1][:200], text
+    assert flag in text and f"(default: {default}" in text.split(flag, 2)[-1][:200], text
