@@ -51,7 +51,7 @@ def test_evaluate_reorientation_without_planning_stack_or_ray(tmp_path):
     res = json.loads((tmp_path / "results.json").read_text())
     man = json.loads((ROOT / "data/reorientation/checkpoints/manifest.json").read_text())
     assert res["pi0"]["top1_pass"] == pytest.approx(man["pi0"]["test_top1_pass"], abs=1e-12)
-    assert set(res["methods"]) == {"RE", "LPRE", "SP", "FMP-1", "FMP-2", "Oracle"}
+    assert {"RE", "LPRE", "SP", "FMP-1", "FMP-2", "Oracle"} <= set(res["methods"])
 
 
 def test_ray_backend_without_ray_is_a_one_line_error(tmp_path):

@@ -61,7 +61,8 @@ def test_cli_ray_tables_identical_to_local_and_resume(root, local_table):
                       "--final-dir", str(root / "fray"), "--cache", str(root / "cache")]
     first = _cli(common + ["--max-shards", "1"])                    # 1 of 3 shards, then resume on Ray
     assert first.returncode == 0, first.stderr[-2000:]
-    assert sorted(f for f in os.listdir(root / "ray") if f.startswith("shard-")) == ["shard-00000.npz"]
+    assert sorted(f for f in os.listdir(root / "ray") if f.startswith("shard-")) == \
+        ["shard-00000.npz", "shard-00000.plans.npz"]
     again = _cli(common)
     assert again.returncode == 0, again.stderr[-2000:]
     t = load_table(str(root / "fray" / "test.npz"))
@@ -130,7 +131,7 @@ def test_failing_shard_is_reported_and_others_kept(root, local_table, cluster, m
     line = ray_backend.format_failure(failed[0])
     assert line.startswith("error: shard 1 (samples 1-1) failed after 2 attempts: RuntimeError: injected")
     assert sorted(f for f in os.listdir(root / "fail") if f.startswith("shard-")) == \
-        ["shard-00000.npz", "shard-00002.npz"]
+        ["shard-00000.npz", "shard-00000.plans.npz", "shard-00002.npz", "shard-00002.plans.npz"]
     assert gen.merge(a, run, partial=False) is None                  # incomplete: not merged ...
     gen.merge(a, run, partial=True)                                  # ... unless asked
     t = load_table(str(root / "ffail" / "test.npz"))
