@@ -104,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         results = json.loads((work / f"eval_{name}" / "results.json").read_text())
         m = results["methods"]
         report[f"evaluate_{name}"]["tsr"] = {k: v["tsr"] for k, v in m.items()}
-        report[f"evaluate_{name}"]["sp_equals_top5"] = m["SP"]["tsr"] == results["pi0"]["top5"]
+        n = results["num_samples"]  # tsr is a float32 mean: compare sample counts
+        report[f"evaluate_{name}"]["sp_equals_top5"] = (
+            round(m["SP"]["tsr"] * n) == round(results["pi0"]["top5"] * n))
         print(report[f"evaluate_{name}"]["output"])
     report["load_avg_end"] = os.getloadavg()
     for step in ("train", "evaluate_test", "evaluate_val50k"):
