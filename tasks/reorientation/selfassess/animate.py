@@ -106,7 +106,7 @@ def render(q: np.ndarray, W: np.ndarray, labels: list, mesh, placements: list, p
     import matplotlib.pyplot as plt
     from PIL import Image
 
-    from .tables import atomic_write_bytes
+    from fapl_jax.artifacts import atomic_write
     png = path.lower().endswith(".png")
     idx = np.unique(np.linspace(0, len(q) - 1, strip if png else frames).round().astype(int))
     if png:
@@ -117,7 +117,7 @@ def render(q: np.ndarray, W: np.ndarray, labels: list, mesh, placements: list, p
             _frame(fig.add_subplot(rows, cols, n + 1, projection="3d"), q[i], W[i], mesh, placements, labels[i],
                    title if n == 0 else "")
         fig.tight_layout()
-        atomic_write_bytes(path, lambda f: fig.savefig(f, format="png", dpi=70))
+        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=70))
         plt.close(fig)
         return len(idx)
     images = []
@@ -129,6 +129,6 @@ def render(q: np.ndarray, W: np.ndarray, labels: list, mesh, placements: list, p
         plt.close(fig)
         buf.seek(0)
         images.append(Image.open(buf).convert("P", palette=Image.ADAPTIVE))
-    atomic_write_bytes(path, lambda f: images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
-                                                       duration=180, loop=0))
+    atomic_write(path, lambda f: images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
+                                             duration=180, loop=0))
     return len(images)

@@ -83,7 +83,7 @@ def _grasps_cached(model: ObjectModel, checker: wc.MeshChecker) -> np.ndarray:
     """`object_grasps`, read from / written to `GRASP_CACHE_DIR` when set (keyed by geometry + settings)."""
     if GRASP_CACHE_DIR is None:
         return object_grasps(model.name, model.mesh, checker)
-    from .tables import atomic_write_bytes
+    from fapl_jax.artifacts import atomic_write
     key = object_set_hash([model])[:16] + "-" + grasp_settings_hash()[:8]
     path = os.path.join(GRASP_CACHE_DIR, f"grasps-{model.name}-{key}.npy")
     if os.path.isfile(path):
@@ -94,7 +94,7 @@ def _grasps_cached(model: ObjectModel, checker: wc.MeshChecker) -> np.ndarray:
         except (ValueError, OSError):
             pass                                   # corrupted cache entry: rebuild it below
     G = object_grasps(model.name, model.mesh, checker)
-    atomic_write_bytes(path, lambda f: np.save(f, G))
+    atomic_write(path, lambda f: np.save(f, G))
     return G
 
 

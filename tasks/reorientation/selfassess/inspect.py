@@ -153,8 +153,8 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
                  f"orange passed candidates, grey failed\n{caption or 'no candidate passes: no arm drawn'}",
                  fontsize=12)
     fig.tight_layout()
-    from .tables import atomic_write_bytes
-    atomic_write_bytes(png, lambda f: fig.savefig(f, format="png", dpi=80))
+    from fapl_jax.artifacts import atomic_write
+    atomic_write(png, lambda f: fig.savefig(f, format="png", dpi=80))
     plt.close(fig)
     return caption
 

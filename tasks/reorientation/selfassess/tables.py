@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import numpy as np
 
@@ -99,34 +98,22 @@ def concat(tables: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: v[order] for k, v in out.items()}
 
 
-def atomic_write_bytes(path: str, write) -> None:
-    """Write a file atomically: ``write(fileobj)`` into a temp file beside ``path``, then rename."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; tables are shipped and shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def _atomic_write(path: str, write) -> None:
+    # fapl_jax.artifacts imports jax: load it only when a file is written, not with the tables.
+    from fapl_jax.artifacts import atomic_write
+    atomic_write(path, write)
 
 
 def save_table(path: str, table: dict[str, np.ndarray]) -> None:
     """Validate and write a table atomically (compressed npz, no pickle)."""
     validate(table, path)
     arrays = dict(table, schema_version=np.int32(SCHEMA_VERSION))
-    atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+    _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def save_json(path: str, obj: dict) -> None:
     """Write a JSON document atomically."""
-    atomic_write_bytes(path, lambda f: f.write((json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()))
+    _atomic_write(path, lambda f: f.write((json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()))
 
 
 def validate(t: dict[str, np.ndarray], path: str) -> None:
@@ -274,7 +261,7 @@ def save_plans(path: str, plans: dict[str, np.ndarray]) -> None:
     """Validate and write plans atomically (compressed npz)."""
     validate_plans(plans, path)
     arrays = dict(plans, plans_schema_version=np.int32(PLANS_SCHEMA_VERSION))
-    atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+    _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def load_plans(path: str, table: dict | None = None) -> dict[str, np.ndarray]:

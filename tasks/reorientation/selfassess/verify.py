@@ -202,8 +202,8 @@ def main(argv=None) -> int:
     text = json.dumps(rep, indent=1)
     print(text)
     if a.json:
-        from .tables import atomic_write_bytes
-        atomic_write_bytes(a.json, lambda f: f.write((text + "\n").encode()))
+        from fapl_jax.artifacts import atomic_write
+        atomic_write(a.json, lambda f: f.write((text + "\n").encode()))
     return 1 if rep["plans_with_violations"] else 0
 
 
