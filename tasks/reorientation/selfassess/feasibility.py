@@ -1,7 +1,11 @@
 """The self-assessment of one sample: a pure job ``run_sample(seed, i, ...)``.
 
 A sample = an object, an initial and a target placement (different stable poses) for which
-the direct pick-and-place is infeasible, and 25 candidate reorientation placements. Candidate
+the direct pick-and-place is infeasible, and 25 candidate reorientation placements. The two
+stable poses are drawn among the pairs that one regrasp can connect at the grasp level (some
+stable pose shares a gripper-table-valid grasp with each: `ObjectData.bridge`), and candidates
+use only stable poses with at least one such grasp: a pair no regrasp can connect, or a pose the
+gripper cannot pick at all, would make a candidate fail whatever the workcell. Candidate
 ``j`` lies at table spot ``j // 5`` with the ``j % 5``-th (stable pose, yaw) combination of the
 sample; combinations are sorted by (pose, yaw) and the spots run along an arc, so neighbouring
 indices are similar placements. Candidate ``j`` passes iff some grasp g1 works at the initial
@@ -73,6 +77,20 @@ class ObjectData:
     prob: np.ndarray             # [P]
     G: np.ndarray                # [Gn, 4, 4] grasps (TCP in object frame)
     pose_ok: np.ndarray          # [P, Gn] bool: usable at that stable pose whatever x, y, yaw
+
+    @property
+    def graspable(self) -> np.ndarray:
+        """``[P]`` bool: stable poses with at least one usable grasp."""
+        return self.pose_ok.any(axis=1)
+
+    @property
+    def bridge(self) -> np.ndarray:
+        """``[P, P]`` bool: (a, b), a != b, that one regrasp can connect at the grasp level: some
+        stable pose c shares a usable grasp with a and one with b (c = a or b allowed)."""
+        share = (self.pose_ok.astype(np.int32) @ self.pose_ok.T.astype(np.int32)) > 0     # [P, P]
+        out = (share.astype(np.int32) @ share.astype(np.int32)) > 0
+        np.fill_diagonal(out, False)
+        return out
 
 
 _CACHE: dict[str, ObjectData] = {}
@@ -440,8 +458,14 @@ def candidate(job: _Job, init: tuple, cand: tuple, tgt: tuple) -> tuple[float, i
     return np.inf, (UNCERTIFIED if uncertified else NO_PLAN), -1, -1, None
 
 
-def candidate_combos(rng: np.random.Generator, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The 5 (stable pose, yaw) combinations of a sample, sorted by (pose, yaw): ``([5] int, [5])``."""
+def candidate_combos(rng: np.random.Generator, prob: np.ndarray,
+                     allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The 5 (stable pose, yaw) combinations of a sample, sorted by (pose, yaw): ``([5] int, [5])``,
+    drawn among the stable poses ``allowed [P]`` (default all) with probabilities ``prob``."""
+    if allowed is not None:
+        idx = np.flatnonzero(allowed)
+        poses, yaws = candidate_combos(rng, prob[idx] / prob[idx].sum())
+        return idx[poses], yaws
     P = len(prob)
     if P >= COMBOS_PER_SPOT:
         poses = np.sort(rng.choice(P, COMBOS_PER_SPOT, replace=False, p=prob))
@@ -460,6 +484,16 @@ def candidate_combos(rng: np.random.Generator, prob: np.ndarray) -> tuple[np.nda
     pose_out, yaw_out = np.array(pose_out), np.array(yaw_out)
     order = np.lexsort((yaw_out, pose_out))
     return pose_out[order], yaw_out[order]
+
+
+def draw_pose_pair(rng: np.random.Generator, od: ObjectData) -> tuple[int, int] | None:
+    """(initial, target) stable poses, P(a, b) proportional to prob[a] prob[b] over the `bridge`
+    pairs; None if the object has none (the sample moves on to the next object)."""
+    w = (od.prob[:, None] * od.prob[None, :]) * od.bridge
+    if not w.any():
+        return None
+    k = rng.choice(w.size, p=(w / w.sum()).ravel())
+    return divmod(int(k), len(od.prob))
 
 
 def _draw_placement(rng, od: ObjectData, pose: int) -> np.ndarray | None:
@@ -481,11 +515,12 @@ def run_sample(seed: int, index: int, objects: list[ObjectModel], cfg: PlannerCo
         # object i mod n (uniform); one that keeps giving feasible direct moves hands over to the next
         oid = (index + (draw - 1) // DRAWS_PER_OBJECT) % len(objects)
         od = object_data(objects[oid])
-        if len(od.prob) < 2:
+        pair = draw_pose_pair(rng, od)
+        if pair is None:
             continue
-        pi, pt = rng.choice(len(od.prob), 2, replace=False, p=od.prob)
+        pi, pt = pair
         Wi, Wt = _draw_placement(rng, od, pi), _draw_placement(rng, od, pt)
-        poses, yaws = candidate_combos(rng, od.prob)
+        poses, yaws = candidate_combos(rng, od.prob, od.graspable)
         if Wi is None or Wt is None:
             continue
         job = _Job(od, seed * 2 + split, index * MAX_DRAWS + draw, planner_seed, cfg)

@@ -38,7 +38,7 @@ from .stats import table_stats
 from .tables import (TableError, concat, concat_plans, load_plans, load_table, plans_path, samples_to_plans,
                      samples_to_table, save_json, save_plans, save_table)
 
-GENERATOR_VERSION = "2.0"
+GENERATOR_VERSION = "2.1"
 DEFAULT_SIZES = {"train": 3048, "test": 207}
 SPLIT_ID = {"train": 0, "test": 1}
 

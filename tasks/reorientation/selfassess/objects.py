@@ -62,13 +62,6 @@ def _mug() -> trimesh.Trimesh:
     return _union(body, _diff(ring, _cyl(0.037, 0.2)))
 
 
-def _bowl() -> trimesh.Trimesh:
-    outer = trimesh.creation.icosphere(subdivisions=3, radius=0.065)
-    inner = trimesh.creation.icosphere(subdivisions=3, radius=0.059)
-    shell = _diff(outer, inner, _box(0.2, 0.2, 0.1, at=(0, 0, 0.05 + 0.02)))
-    return _union(shell, _cyl(0.03, 0.012, at=(0, 0, -0.06)))
-
-
 def _bottle() -> trimesh.Trimesh:
     """A solid of revolution: body, shoulder, neck (profile in (r, z))."""
     profile = np.array([[0, -0.06], [0.033, -0.06], [0.033, 0.05], [0.014, 0.08], [0.014, 0.11], [0, 0.11]])
@@ -85,7 +78,8 @@ _BUILDERS: dict[str, Callable[[], trimesh.Trimesh]] = {
     "disk": lambda: _cyl(0.039, 0.032),
     "bottle": _bottle,
     "mug": _mug,
-    "bowl": _bowl,
+    "z_bracket": lambda: _union(_box(0.05, 0.05, 0.015, at=(-0.0325, 0, -0.035)), _box(0.015, 0.05, 0.085),
+                                _box(0.05, 0.05, 0.015, at=(0.0325, 0, 0.035))),
     "cone": lambda: trimesh.creation.revolve(np.array([[0, -0.05], [0.04, -0.05], [0.025, 0.05], [0, 0.05]]), sections=32),
     "l_bracket": lambda: _union(_box(0.12, 0.05, 0.02, at=(0, 0, -0.03)), _box(0.02, 0.05, 0.08, at=(-0.05, 0, 0.01))),
     "t_bracket": lambda: _union(_box(0.12, 0.04, 0.02, at=(0, 0, 0.04)), _box(0.02, 0.04, 0.10, at=(0, 0, -0.01))),
