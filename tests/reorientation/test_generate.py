@@ -69,6 +69,14 @@ def test_table_semantics(runs):
     xy = t["candidate_pose"][:, :, :2, 3].reshape(N, 5, 5, 2)          # object origin = centre of mass
     assert np.allclose(xy, SPOTS[None, :, None].astype(np.float32), atol=1e-6)
     assert np.allclose(t["candidate_pose_idx"].reshape(N, 5, 5), t["candidate_pose_idx"][:, None, :5])
+    # the stable poses drawn: a pair one regrasp can connect, candidates the gripper can pick
+    fz.GRASP_CACHE_DIR = str(root / "cache")
+    from tasks.reorientation.selfassess.objects import builtin_objects
+    objects = builtin_objects()
+    for i in range(N):
+        od = fz.object_data(objects[t["object_id"][i]])
+        assert od.bridge[t["initial_pose_idx"][i], t["target_pose_idx"][i]]
+        assert od.graspable[t["candidate_pose_idx"][i]].all()
 
 
 def test_sample_is_a_pure_job(runs):
