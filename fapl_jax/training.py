@@ -11,6 +11,9 @@ call, all seeds vmapped) and loops over chunks in Python, which gives:
   replay buffer, PRNG keys, update counter, curves so far) in ``resume/<head>.msgpack`` every
   ``checkpoint_every`` chunks. ``resume=True`` continues from it, bit-identical to an
   uninterrupted run. It is deleted when the head finishes;
+- seeds laid out over every visible device (`fapl_jax.sharding`: keys, state and history along
+  the seed axis, samples replicated); a resumed state is placed the same way, so a run resumed
+  on another device count continues bit for bit where the device kernels agree;
 - Ctrl-C stops at the next chunk boundary, writes that checkpoint and raises
   :class:`TrainingStopped` (one line of what was kept); a non-finite loss stops with a
   one-line UserError, keeping the last checkpoint.
@@ -32,7 +35,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from fapl_jax import artifacts, dqn
+from fapl_jax import artifacts, dqn, sharding
 from fapl_jax.curves import CurveLog
 from fapl_jax.episode import batch_rollout
 from fapl_jax.errors import UserError
@@ -150,8 +153,10 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
     path = out / "resume" / f"{name}.msgpack"
     total, k = cfg.num_updates, driver.chunk(cfg.num_updates)
     n_seeds = int(keys.shape[0])
+    mesh = sharding.mesh_for(n_seeds)
+    keys, samples = sharding.shard(keys, mesh), sharding.replicate(samples, mesh)
     vinit = jax.jit(jax.vmap(dqn.make_init(spec, qf, cfg, init_params), in_axes=(0, None)))
-    state = vinit(keys, samples)
+    state = sharding.shard(vinit(keys, samples), mesh)
     hist = {m: np.zeros((n_seeds, total), np.float32) for m in METRICS}
     finger = {"head": name, "config": {**dataclasses.asdict(cfg), "progress_every": None},
               "seeds": n_seeds, "chunk_updates": k, "keys": _sha(keys),
@@ -159,6 +164,7 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
     rows, elapsed = [], 0.0
     if resume and path.is_file():
         state, hist, rows, elapsed = _load_state(path, task, state, hist, finger)
+        state = sharding.shard(state, mesh)
         print(f"{name}: resuming from {path} at update {int(np.asarray(state.step)[0])}/{total}")
     elif resume:
         print(f"{name}: no training state in {path}; training from the start")
@@ -166,7 +172,7 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
         print(f"{name}: ignoring the training state in {path} (pass --resume to continue it)")
     log.set_rows(name, rows)
 
-    validate = _validator(spec, qf, validation)
+    validate = _validator(spec, qf, None if validation is None else sharding.replicate(validation, mesh))
     val_every = driver.validate_every or max(k, total // 10)
     chunks: dict[int, Any] = {}
     done = int(np.asarray(state.step)[0])
@@ -196,7 +202,7 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
                 _check_finite(name, done, h, cfg.learning_rate,
                               f"the last checkpoint is kept in {path}" if path.is_file()
                               else "no checkpoint was written")
-                state = jax.block_until_ready(new_state)
+                state = jax.block_until_ready(sharding.shard(new_state, mesh))  # the layout it was compiled for
                 for m in METRICS:
                     hist[m][:, done:done + size] = h[m]
                 done += size

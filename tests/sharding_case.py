@@ -3,15 +3,18 @@
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python tests/sharding_case.py OUT.npz [CASE ...]
 
 For each task (classification FMP-2, reorientation FMP-1 and FMP-2, localization FMP-1 on a
-16 x 16 map) it trains 2 seeds with `fapl_jax.sharding.train_seeds` and evaluates RE, SP and
-the trained head with `fapl_jax.evaluation.run_methods` on 32 samples; it stores every
-parameter leaf, the training history and every rollout array, plus how many devices held them.
+16 x 16 map) it trains 2 seeds with train.py's chunked driver (`fapl_jax.training`, 2-update
+chunks) and evaluates RE, SP and the trained head with `fapl_jax.evaluation.run_methods` on
+32 samples; it stores every parameter leaf, the training history and every rollout array, plus
+how many devices held them. Classification is also stopped after its first chunk and resumed
+(``resumed:`` keys): the restored state is laid out as before and ends bit-identical.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -19,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from fapl_jax import dqn, evaluation, policies, sharding  # noqa: E402
+from fapl_jax import evaluation, policies, sharding, training  # noqa: E402
 
 N, SEEDS = 32, 2
 TINY = dict(num_updates=6, episodes_per_update=8, batch_episodes=8, buffer_episodes=64,
@@ -46,6 +49,26 @@ def _cases(rng):
         loc.DEFAULT_DQN, loc_samples
 
 
+DRIVER = training.DriverConfig(chunk_updates=2, checkpoint_every=1)
+
+
+def _train(spec, qf, cfg, keys, samples, name, folder, **kw):
+    return training.train_chunked(spec, qf, cfg, keys, samples, out=folder, name=name.split("-")[1],
+                                  task=name.split("-")[0], driver=DRIVER, **kw)
+
+
+def _stopped_and_resumed(spec, qf, cfg, keys, samples, name, folder):
+    """Params after a Ctrl-C-like stop at the first chunk boundary and a resume."""
+    def stop(done):
+        raise KeyboardInterrupt
+
+    try:
+        _train(spec, qf, cfg, keys, samples, name, folder, on_chunk=stop)
+    except training.TrainingStopped:
+        pass
+    return _train(spec, qf, cfg, keys, samples, name, folder, resume=True)[0]
+
+
 def main(out: str, only: list[str]) -> None:
     rng = np.random.default_rng(0)
     arrays, devices = {}, {}
@@ -54,7 +77,14 @@ def main(out: str, only: list[str]) -> None:
             continue
         cfg = dataclasses.replace(base, **TINY)
         keys = jax.random.split(jax.random.PRNGKey(3), SEEDS)
-        params, hist = sharding.train_seeds(dqn.make_train(spec, qf, cfg), keys, samples)
+        with tempfile.TemporaryDirectory() as folder:
+            params, hist = _train(spec, qf, cfg, keys, samples, name, folder)
+        if name == "classification-fmp2":
+            with tempfile.TemporaryDirectory() as folder:
+                again = _stopped_and_resumed(spec, qf, cfg, keys, samples, name, folder)
+            devices[f"{name}/resumed"] = len(jax.tree_util.tree_leaves(again)[0].sharding.device_set)
+            for path, leaf in jax.tree_util.tree_leaves_with_path(again):
+                arrays[f"resumed:{name}[0]{jax.tree_util.keystr(path)}"] = np.asarray(leaf)
         devices[f"{name}/params"] = len(jax.tree_util.tree_leaves(params)[0].sharding.device_set)
         mesh = sharding.mesh_for(N)
         devices[f"{name}/samples"] = 1 if mesh is None else mesh.size

@@ -35,11 +35,16 @@ EXACT_PARAMS = {"classification-fmp2"}
 
 def test_two_host_devices_give_identical_training_and_evaluation(tmp_path):
     one, two = _run_case(tmp_path, 1), _run_case(tmp_path, 2)
-    placed = {k: int(v) for k, v in two.items() if k.startswith("devices:")}
+    placed = {k: int(v) for k, v in two.items() if k.startswith("devices:")}     # resumed state too
     assert placed and all(v == 2 for v in placed.values()), placed        # really laid out on 2
     assert all(int(v) == 1 for k, v in one.items() if k.startswith("devices:"))
-    keys = [k for k in one if not k.startswith("devices:")]
-    assert sorted(keys) == sorted(k for k in two if not k.startswith("devices:"))
+    for r in (one, two):                                                   # stop + resume: bit for bit
+        resumed = [k for k in r if k.startswith("resumed:")]
+        params = [k for k in r if k.startswith("classification-fmp2[0]")]
+        assert sorted(k.removeprefix("resumed:") for k in resumed) == sorted(params) and params
+        assert [k for k in resumed if r[k].tobytes() != r[k.removeprefix("resumed:")].tobytes()] == []
+    keys = [k for k in one if not k.startswith(("devices:", "resumed:"))]
+    assert sorted(keys) == sorted(k for k in two if not k.startswith(("devices:", "resumed:")))
     tasks = {k.split("[")[0] for k in keys}
     assert tasks == {"classification-fmp2", "reorientation-fmp1", "reorientation-fmp2", "localization-fmp1"}
     rollouts = [k for k in keys if k.split("[", 1)[1].startswith("2]")]   # (params, history, rollouts)
