@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from jax.extend.random import threefry_2x32
 
@@ -25,13 +26,31 @@ def _floor_nan(scores: Array) -> Array:
     return jnp.where(jnp.isnan(scores) | (scores == -jnp.inf), low, scores)
 
 
+_SHORT = 28  # rows up to this long: jnp.argmax; longer: max, then the least index at the max
+
+
+def first_argmax(x: Array) -> Array:
+    """``jnp.argmax`` over the last axis for scores without NaN (ties: lowest index) -> int32.
+
+    On XLA CPU argmax's (value, index) reduction costs 3-10 ns per element on rows of 32 or
+    more, while ``max`` runs near memory speed; so long rows take the max, then the least
+    index holding it (two fast reductions; measured 1.5-2.3x faster from 32 to 16384, and
+    1.8-4.7x slower at 16-25).
+    """
+    if x.shape[-1] <= _SHORT:
+        return jnp.argmax(x, axis=-1).astype(jnp.int32)
+    iota = jax.lax.broadcasted_iota(jnp.int32, x.shape, x.ndim - 1)
+    at_max = x == x.max(axis=-1, keepdims=True)
+    return jnp.min(jnp.where(at_max, iota, x.shape[-1]), axis=-1).astype(jnp.int32)
+
+
 def masked_argmax(scores: Array, tried: Array) -> Array:
     """argmax over untried actions (ties: lowest index). scores: [A] float, tried: [A] bool.
 
     NaN and -inf count as the lowest finite score, so a tried action is taken only when
     every action is tried. -> [] int32.
     """
-    return jnp.argmax(jnp.where(tried, -jnp.inf, _floor_nan(scores))).astype(jnp.int32)
+    return first_argmax(jnp.where(tried, -jnp.inf, _floor_nan(scores)))
 
 
 def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Array:
@@ -45,7 +64,7 @@ def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Arra
     """
     masked = jnp.where(tried, -jnp.inf, _floor_nan(scores))
     best = (masked == masked.max()) & ~tried
-    return jnp.argmax(jnp.where(best, _floor_nan(tiebreak), -jnp.inf)).astype(jnp.int32)
+    return first_argmax(jnp.where(best, _floor_nan(tiebreak), -jnp.inf))
 
 
 def random_untried(key: Array, tried: Array) -> Array:
@@ -144,27 +163,67 @@ def learned_then_random() -> Policy:
 
     def plan(params, obs, key, num_trials):
         prior = obs["prior"]
-        top = masked_argmax(prior, jnp.zeros(prior.shape, bool))
+        top = first_argmax(_floor_nan(prior))
         return _random_order(key, [top], prior.shape[-1], num_trials)
 
     return _stateless(select, True, plan=plan, episode_key=True)
 
 
-def _sp_plan(params, obs, key, num_trials):
-    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN/-inf lowest.
-
-    The argmax repeated on scores with the chosen actions set to -inf (measured 1.6x faster
-    than re-masking with ``tried``). Not ``lax.top_k``: XLA CPU's top_k does not keep equal
-    scores in index order, and every exact repair measured was slower than T argmaxes.
-    """
-    prior = obs["prior"]
-    scores = _floor_nan(prior)
-    iota = jnp.arange(prior.shape[-1])
-    actions = []
-    for _ in range(num_trials):
-        actions.append(jnp.argmax(scores).astype(jnp.int32))
+def _argmax_rounds(scores: Array, num: int) -> Array:
+    """``num`` argmaxes, each winner then set to -inf: [num] int32 (scores [n], no NaN)."""
+    iota, actions = jnp.arange(scores.shape[-1]), []
+    for _ in range(num):
+        actions.append(first_argmax(scores))
         scores = jnp.where(iota == actions[-1], -jnp.inf, scores)
     return jnp.stack(actions)
+
+
+def _block_size(n: int, num: int) -> int:
+    """A power of two near sqrt(n / num), one that divides n if one within 2x does (no short
+    last block to read apart)."""
+    near = max(1, int(np.ceil(np.log2(np.sqrt(n / num)))))
+    for e in (near, near - 1, near + 1):
+        if e >= 1 and n % (1 << e) == 0:
+            return 1 << e
+    return 1 << near
+
+
+def top_indices(scores: Array, num: int, clean: Callable[[Array], Array] = lambda x: x) -> Array:
+    """Indices [num] int32 of the ``num`` largest ``clean(scores)`` in decreasing order, equal
+    scores in index order: exactly ``num`` rounds of argmax-then-remove. scores [n], num <= n.
+
+    Long rows go by blocks of L (a power of two near sqrt(n / num)): the ``num`` best blocks by
+    their maxima (recursively, ties to the lower block) hold the answer, since each block
+    ranked above a block holding a winner has a maximum that outranks that winner; the rounds
+    then run over those num * L scores only. One max pass over the row replaces num argmax
+    passes. The last, shorter block is read as the row's last L scores (indices overlap with
+    its neighbour, which is harmless: rounds pick by value, then by least global index).
+    ``clean`` (elementwise, e.g. NaN -> lowest) is applied to every score read.
+    """
+    n = scores.shape[-1]
+    size = _block_size(n, num)
+    full = n // size
+    if n <= _SHORT or full + (n % size > 0) <= num:
+        return _argmax_rounds(clean(scores), num)
+    bmax = clean(scores[:full * size]).reshape(full, size).max(axis=-1)
+    if n % size:
+        bmax = jnp.concatenate([bmax, clean(scores[full * size:]).max(keepdims=True)])
+    starts = jnp.minimum(top_indices(bmax, num) * size, n - size)
+    index = (starts[:, None] + jnp.arange(size)).ravel()                      # [num * size]
+    cand = clean(scores[index])
+    actions = []
+    for _ in range(num):
+        at_max = cand == cand.max()
+        actions.append(jnp.min(jnp.where(at_max, index, n)).astype(jnp.int32))
+        cand = jnp.where(index == actions[-1], -jnp.inf, cand)
+    return jnp.stack(actions)
+
+
+def _sp_plan(params, obs, key, num_trials):
+    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN/-inf lowest
+    (`top_indices`; ``lax.top_k`` is not used: XLA CPU's top_k does not keep equal scores in
+    index order)."""
+    return top_indices(obs["prior"], num_trials, _floor_nan)
 
 
 def sorting_policy() -> Policy:

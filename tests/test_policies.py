@@ -216,3 +216,46 @@ def test_nth_not_in_matches_brute_force():
                 assert int(fn(jnp.asarray(chosen), jnp.int32(rank))) == free[rank]
     tried = jnp.zeros(12, bool).at[jnp.array([0, 3, 4])].set(True)
     assert [int(policies.nth_untried(tried, jnp.int32(r))) for r in range(3)] == [1, 2, 5]
+
+
+def _np_rounds(x: np.ndarray, num: int) -> np.ndarray:
+    """Reference: NaN/-inf -> lowest finite, then num rounds of argmax-then-remove, per row."""
+    x = np.where(np.isnan(x) | (x == -np.inf), np.finfo(x.dtype).min, x)
+    out = []
+    for _ in range(num):
+        a = x.argmax(1)
+        out.append(a)
+        x[np.arange(len(x)), a] = -np.inf
+    return np.stack(out, 1)
+
+
+@pytest.mark.parametrize("n", [3, 64, 65, 100, 1000, 1001, 4099, 16384])
+@pytest.mark.parametrize("num", [1, 3, 5, 9])
+def test_top_indices_is_exactly_argmax_rounds(n, num):
+    """Blocked top-k (SP's plan) = num argmax rounds: ties in index order (across block
+    borders too), NaN / -inf lowest, all-NaN rows, the short last block."""
+    if num > n:
+        pytest.skip("num <= n")
+    rows = max(8, 2 ** 16 // n)
+    x = np.round(np.random.default_rng(n * 10 + num).normal(size=(rows, n)), 1).astype(np.float32)
+    x[0] = np.nan                                   # all NaN: indices 0.. in order
+    x[1] = 7.0                                      # all tied
+    x[2, ::5] = np.nan
+    x[3, -3:] = 9.0                                 # the winners in the last (short) block
+    x[4, :] = -np.inf
+    x[4, n // 2] = 0.0
+    x[5] = -0.0
+    x[6] = np.repeat(np.arange(-(-n // 16)), 16)[:n] * 0.5   # equal values spanning blocks
+    got = jax.jit(jax.vmap(lambda r: policies.top_indices(r, num, policies._floor_nan)))(x)
+    chex.assert_type(got, jnp.int32)
+    np.testing.assert_array_equal(np.asarray(got), _np_rounds(x, num))
+
+
+@pytest.mark.parametrize("n", [10, 64, 65, 1000])
+def test_first_argmax_matches_argmax(n):
+    x = np.round(np.random.default_rng(n).normal(size=(300, n)), 1).astype(np.float32)
+    x[0] = 1.0
+    x[1, :] = -np.inf
+    got = jax.jit(policies.first_argmax)(x)
+    chex.assert_type(got, jnp.int32)
+    np.testing.assert_array_equal(np.asarray(got), x.argmax(1))
