@@ -56,11 +56,12 @@ def choose_bandwidth(spec: EpisodeSpec, samples: dict, bandwidths=BANDWIDTHS) ->
     hs = jnp.asarray(bandwidths, jnp.float32)
     policy = sp_sim_policy()
     key = jax.random.PRNGKey(0)                      # unused: the policy is deterministic
-    def run(h):
+    def run(h, samples):
         final, _ = batch_rollout(spec, policy, h, samples, key)
         return episode_metrics(final.passed, final.t, final.cost)
 
-    m = jax.jit(jax.vmap(run))(hs)
+    # samples as an argument: closed over, XLA constant-folds the [N, A, A] kernels (seconds)
+    m = jax.jit(jax.vmap(run, in_axes=(0, None)))(hs, samples)
     tsr, pc_inv = np.asarray(m["tsr"]), np.asarray(m["pc_inv"])
     best = sorted(range(len(bandwidths)), key=lambda i: (-tsr[i], -pc_inv[i], bandwidths[i]))[0]
     table = {str(h): {"tsr": float(t), "pc_inv": float(p)} for h, t, p in zip(bandwidths, tsr, pc_inv)}
