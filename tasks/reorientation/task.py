@@ -32,7 +32,7 @@ C_REF_QUANTILE = 0.10
 # Paper A-2: Adam, Huber, lr 1e-4, betas (0.9, 0.99), gamma 0.2; weight decay printed as
 # 2^-5, read as 2e-5 as for classification.
 DEFAULT_DQN = DQNConfig(
-    num_updates=2000, episodes_per_update=32, batch_episodes=32, buffer_episodes=8192,
+    num_updates=2500, episodes_per_update=32, batch_episodes=32, buffer_episodes=8192,
     gamma=0.2, loss="huber", optimizer="adam", learning_rate=1e-4, b1=0.9, b2=0.99,
     weight_decay=2e-5, eps_start=1.0, eps_end=0.05, eps_decay_fraction=0.5,
     target_update_every=100,
@@ -94,6 +94,6 @@ def fmp1_init_from_pi0(qf: QFunction, pi0_params: dict, obs0: dict):
 
 @dataclasses.dataclass(frozen=True)
 class Pi0Config:
-    epochs: int = 8
+    epochs: int = 16          # at 8 the BC loss was still falling (v2.0 tables); 16 ends at 0.063
     batch_size: int = 32
     learning_rate: float = 1e-3
