@@ -10,8 +10,8 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple
 
 import jax
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from jax.extend.random import threefry_2x32
 
 from fapl_jax.episode import Policy
@@ -192,10 +192,11 @@ def top_indices(scores: Array, num: int, clean: Callable[[Array], Array] = lambd
     """Indices [num] int32 of the ``num`` largest ``clean(scores)`` in decreasing order, equal
     scores in index order: exactly ``num`` rounds of argmax-then-remove. scores [n], num <= n.
 
-    Long rows go by blocks of L (a power of two near sqrt(n / num)): the ``num`` best blocks by
-    their maxima (recursively, ties to the lower block) hold the answer, since each block
-    ranked above a block holding a winner has a maximum that outranks that winner; the rounds
-    then run over those num * L scores only. One max pass over the row replaces num argmax
+    Long rows go by blocks of L contiguous scores (a power of two near sqrt(n / num)): the
+    ``num`` best blocks by their maxima (found recursively, ties to the lower block) hold every
+    winner. A block ranked above a winner's block has a maximum that outranks the winner (a
+    higher score, or an equal one at a lower index, as blocks are contiguous), so ``num`` of
+    them would put ``num`` scores ahead of it. The rounds then run over those num * L scores. One max pass over the row replaces num argmax
     passes. The last, shorter block is read as the row's last L scores (indices overlap with
     its neighbour, which is harmless: rounds pick by value, then by least global index).
     ``clean`` (elementwise, e.g. NaN -> lowest) is applied to every score read.

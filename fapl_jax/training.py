@@ -12,8 +12,8 @@ call, all seeds vmapped) and loops over chunks in Python, which gives:
   ``checkpoint_every`` chunks. ``resume=True`` continues from it, bit-identical to an
   uninterrupted run. It is deleted when the head finishes;
 - seeds laid out over every visible device (`fapl_jax.sharding`: keys, state and history along
-  the seed axis, samples replicated); a resumed state is placed the same way, so a run resumed
-  on another device count continues bit for bit where the device kernels agree;
+  the seed axis, samples replicated); a resumed state is placed the same way, whatever device
+  count wrote it;
 - Ctrl-C stops at the next chunk boundary, writes that checkpoint and raises
   :class:`TrainingStopped` (one line of what was kept); a non-finite loss stops with a
   one-line UserError, keeping the last checkpoint.
@@ -202,7 +202,8 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
                 _check_finite(name, done, h, cfg.learning_rate,
                               f"the last checkpoint is kept in {path}" if path.is_file()
                               else "no checkpoint was written")
-                state = jax.block_until_ready(sharding.shard(new_state, mesh))  # the layout it was compiled for
+                # back in the layout the chunk was compiled for (a no-op when it already is)
+                state = jax.block_until_ready(sharding.shard(new_state, mesh))
                 for m in METRICS:
                     hist[m][:, done:done + size] = h[m]
                 done += size

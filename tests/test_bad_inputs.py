@@ -263,7 +263,7 @@ def test_table_mismatch_is_refused_or_with_the_flag_a_warning(tmp_path, capsys):
 
 @pytest.mark.parametrize("task,flag,default", [("classification", "--num-updates", "3000"),
                                                ("localization", "--k", "15"),
-                                               ("reorientation", "--pi0-epochs", "8")])
+                                               ("reorientation", "--pi0-epochs", "16")])
 def test_task_help_lists_its_flags_with_defaults(task, flag, default):
     proc = subprocess.run([sys.executable, str(ROOT / "train.py"), "--task", task, "--help"],
                           capture_output=True, text=True, timeout=120)

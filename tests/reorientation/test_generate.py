@@ -113,7 +113,13 @@ def test_bad_input_one_line_errors(tmp_path):
     (tmp_path / "o2" / "shard-00000.npz").write_bytes(b"garbage")
     r = _run(["--split", "test", "--num-samples", "1", "--out", str(tmp_path / "o2"), "--final-dir", str(tmp_path / "f")])
     last = r.stderr.strip().splitlines()[-1]            # (the lines before it are the progress bar)
-    assert r.returncode != 0 and "shard-00000.npz" in last and "rerun the generator" in last
+    assert r.returncode == 2 and "shard-00000.npz" in last and "rerun the generator" in last
+    # resuming a shard folder with other flags: one line naming the flag, exit 2, nothing planned
+    (tmp_path / "o3").mkdir()
+    (tmp_path / "o3" / "run.json").write_text(json.dumps({"config": {"seed": 99}, "sessions": []}))
+    r = _run(["--split", "test", "--num-samples", "1", "--out", str(tmp_path / "o3"), "--final-dir", str(tmp_path / "f3")])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "was started with" in r.stderr and "use the same flags or a new --out" in r.stderr
 
 
 def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):

@@ -183,11 +183,11 @@ def _load_or_start_run(a, objects) -> dict:
             with open(path) as f:
                 run = json.load(f)
         except json.JSONDecodeError:
-            raise SystemExit(f"error: {path} is not valid JSON; delete it (shards are kept) and rerun") from None
+            raise UserError(f"{path} is not valid JSON; delete it (shards are kept) and rerun") from None
         for key, val in cfg.items():
             if run.get("config", {}).get(key) != val:
-                raise SystemExit(f"error: --out {a.out} was started with {key}={run.get('config', {}).get(key)!r}, "
-                                 f"now {val!r}; use the same flags or a new --out")
+                raise UserError(f"--out {a.out} was started with {key}={run.get('config', {}).get(key)!r}, "
+                                f"now {val!r}; use the same flags or a new --out")
         return run
     run = {"config": cfg, "wall_seconds": 0.0, "sessions": []}
     save_json(path, run)
@@ -263,14 +263,14 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
         print(f"{len(have)}/{num_shards} shards in {a.out}; not merging (rerun to resume, or pass --merge-partial)")
         return None
     if not have:
-        raise SystemExit(f"error: no shards in {a.out}; run the generator first")
+        raise UserError(f"no shards in {a.out}; run the generator first")
     tables, plans = [], []
     for k in have:
         try:
             tables.append(load_table(shard_path(a.out, k)))
             plans.append(load_plans(plans_path(shard_path(a.out, k)), tables[-1]))
         except TableError as e:
-            raise SystemExit(f"error: {e} (delete that shard and rerun to regenerate it)") from None
+            raise UserError(f"{e} (delete that shard and rerun to regenerate it)") from None
     t = concat(tables)
     path = os.path.join(a.final_dir, f"{a.split}.npz")
     save_table(path, t)
@@ -369,9 +369,13 @@ def main(argv=None) -> int:
         from fapl_jax.artifacts import staged_folder
 
         final = a.final_dir
-        with staged_folder(final) as work:  # the old tables stay whole until the swap
-            a.final_dir = str(work)
-            path = merge(a, run, a.merge_partial)
+        try:
+            with staged_folder(final) as work:  # the old tables stay whole until the swap
+                a.final_dir = str(work)
+                path = merge(a, run, a.merge_partial)
+        except UserError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         a.final_dir = final
         if path:
             print(f"wrote {os.path.join(final, os.path.basename(path))} and "
