@@ -37,11 +37,10 @@ def test_manifest_matches_the_code_defaults(manifest):
     assert manifest["num_actions"] == data.NUM_CLASSES
     assert manifest["seed"] == 0
     assert manifest["num_seeds"] == 3  # train.py's --seeds default
-    cfg = dataclasses.replace(task.DEFAULT_DQN,
-                              progress_every=max(1, task.DEFAULT_DQN.num_updates // 100))
-    assert manifest["config"] == dataclasses.asdict(cfg)
+    drop = lambda cfg: {k: v for k, v in cfg.items() if k != "progress_every"}  # unused by the driver
+    assert drop(manifest["config"]) == drop(dataclasses.asdict(task.DEFAULT_DQN))
     assert manifest["command"].startswith("train.py --task classification")
-    assert set(manifest["files"]) == {"fmp2.msgpack", "pi0.msgpack"}
+    assert set(manifest["files"]) == {"fmp2.msgpack", "pi0.msgpack", "curves.csv", "curves.png"}
     artifacts.verify_files(SHIPPED, manifest["files"], "rebuild")  # hashes match
 
 
