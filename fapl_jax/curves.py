@@ -43,24 +43,31 @@ class CurveLog:
 
 
 def read_curves(path: str | Path) -> list[dict]:
-    """Rows of a curves.csv as dicts (numbers parsed; val_tsr None where not measured)."""
+    """Rows of a curves.csv as dicts (update, seed int; the rest float; val_tsr None where not
+    measured)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     for r in rows:
         for c in COLUMNS[1:]:
-            r[c] = (None if r[c] == "" else float(r[c]))
+            r[c] = (None if r[c] == "" else int(r[c]) if c in ("update", "seed") else float(r[c]))
     return rows
 
 
 def plot_png(rows_by_head: dict[str, list[dict]]) -> bytes:
-    """PNG bytes: per head, loss / collect success / validation tsr against updates."""
+    """PNG bytes: per head, loss, collect success and (where measured) validation tsr
+    against updates."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     heads = [h for h, r in rows_by_head.items() if r] or ["(none)"]
-    fig, axes = plt.subplots(len(heads), 3, figsize=(12, 3 * len(heads)), squeeze=False)
+    # the validation column only where some head has a validation split
+    with_val = any(r["val_tsr"] not in ("", None) for rows in rows_by_head.values() for r in rows)
+    titles = ("TD loss", "collect success (epsilon-greedy)", "greedy tsr, validation split")
+    titles = titles if with_val else titles[:2]
+    fig, axes = plt.subplots(len(heads), len(titles), figsize=(4 * len(titles), 3 * len(heads)),
+                             squeeze=False)
     for row, head in zip(axes, heads):
         rows = rows_by_head.get(head, [])
         for s in sorted({r["seed"] for r in rows}):
@@ -71,8 +78,7 @@ def plot_png(rows_by_head: dict[str, list[dict]]) -> bytes:
             val = [(r["update"], r["val_tsr"]) for r in mine if r["val_tsr"] not in ("", None)]
             if val:
                 row[2].plot(*zip(*val), marker="o", label=f"seed {s}")
-        for ax, title in zip(row, ("TD loss", "collect success (epsilon-greedy)",
-                                   "greedy tsr, validation split")):
+        for ax, title in zip(row, titles):
             ax.set_title(f"{head}: {title}", fontsize=9)
             ax.set_xlabel("update")
             ax.grid(alpha=0.3)

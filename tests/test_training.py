@@ -100,3 +100,18 @@ def test_non_finite_loss_is_a_one_line_error(setup, tmp_path):
         training.train_chunked(spec, qf, CFG, keys, bad, out=tmp_path, name="fmp2",
                                task="classification", driver=DRIVER)
     assert "\n" not in str(exc.value)
+
+
+def test_curves_png_has_a_validation_column_only_where_measured():
+    """3 panels per head with a validation tsr, 2 without (no empty validation axes)."""
+    import struct
+
+    def width(rows):
+        png = curves.plot_png({"fmp1": rows})
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        return struct.unpack(">I", png[16:20])[0]          # IHDR width in pixels
+
+    row = {"head": "fmp1", "seed": 0, "loss": 0.1, "collect_success": 0.5, "epsilon": 0.9, "wall_s": 1.0}
+    without = [dict(row, update=u, val_tsr=None) for u in (10, 20)]
+    with_val = [dict(r, val_tsr=0.7) for r in without]
+    assert width(with_val) == 3 * width(without) // 2
