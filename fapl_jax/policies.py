@@ -12,7 +12,6 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.extend.random import threefry_2x32
 
 from fapl_jax.episode import Policy
 
@@ -76,6 +75,24 @@ def random_untried(key: Array, tried: Array) -> Array:
 
 
 _RANK_STREAM = 0x52414E4B  # second threefry counter word of RE/LPRE's ranks ("RANK")
+_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+
+
+def threefry_block(key: Array, x0: Array, x1: Array) -> tuple[Array, Array]:
+    """Threefry-2x32 (20 rounds, Random123) of the counter pair (x0, x1) under key [2] uint32:
+    bit-identical to ``jax.extend.random.threefry_2x32(key, [x0, x1])`` (tested), written out
+    round by round. On CPU jax lowers threefry as a rolled loop of small kernels, which made it
+    RE's whole cost; unrolled, XLA fuses the rounds into one vectorized loop."""
+    k0, k1 = key[0], key[1]
+    ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
+    x0, x1 = x0 + ks[0], x1 + ks[1]
+    for i in range(5):
+        for r in _ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = x0 ^ ((x1 << jnp.uint32(r)) | (x1 >> jnp.uint32(32 - r)))
+        x0 = x0 + ks[(i + 1) % 3]
+        x1 = x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
+    return x0, x1
 
 
 def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
@@ -90,8 +107,8 @@ def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
     if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
     n = jnp.maximum(num_actions - t, 1).astype(jnp.uint32)
-    count = jnp.stack([jnp.asarray(t).astype(jnp.uint32), jnp.uint32(_RANK_STREAM)])
-    hi, lo = threefry_2x32(key.astype(jnp.uint32), count)
+    hi, lo = threefry_block(key.astype(jnp.uint32), jnp.asarray(t).astype(jnp.uint32),
+                            jnp.uint32(_RANK_STREAM))
     mult = jax.lax.rem(jnp.uint32(1 << 16) % n * (jnp.uint32(1 << 16) % n), n)  # 2^32 mod n
     return jax.lax.rem(hi % n * mult + lo % n, n).astype(jnp.int32)
 

@@ -259,3 +259,17 @@ def test_first_argmax_matches_argmax(n):
     got = jax.jit(policies.first_argmax)(x)
     chex.assert_type(got, jnp.int32)
     np.testing.assert_array_equal(np.asarray(got), x.argmax(1))
+
+
+def test_threefry_block_is_jax_threefry_bit_for_bit():
+    """RE/LPRE's unrolled threefry = jax.extend.random.threefry_2x32 on (x0, x1) pairs."""
+    from jax.extend.random import threefry_2x32
+
+    rng = np.random.default_rng(0)
+    keys = rng.integers(0, 2 ** 32, (2048, 2), dtype=np.uint64).astype(np.uint32)
+    x0 = rng.integers(0, 2 ** 32, 2048, dtype=np.uint64).astype(np.uint32)
+    x1 = rng.integers(0, 2 ** 32, 2048, dtype=np.uint64).astype(np.uint32)
+    want = jax.vmap(lambda k, a, b: threefry_2x32(k, jnp.stack([a, b])))(keys, x0, x1)
+    got = jax.jit(jax.vmap(lambda k, a, b: jnp.stack(policies.threefry_block(k, a, b))))(keys, x0, x1)
+    chex.assert_type(got, jnp.uint32)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
