@@ -196,36 +196,53 @@ def _argmax_rounds(scores: Array, num: int) -> Array:
 
 
 def _block_size(n: int, num: int) -> int:
-    """A power of two near sqrt(n / num), one that divides n if one within 2x does (no short
-    last block to read apart)."""
-    near = max(1, int(np.ceil(np.log2(np.sqrt(n / num)))))
-    for e in (near, near - 1, near + 1):
-        if e >= 1 and n % (1 << e) == 0:
-            return 1 << e
-    return 1 << near
+    """Block length near sqrt(n / num): one dividing n within 2x of it if any (the closest,
+    ties to the shorter), else the power of two above it (the last block is then short)."""
+    target = np.sqrt(n / num)
+    divisors = [d for d in range(max(2, int(target / 2)), int(2 * target) + 1) if n % d == 0]
+    if divisors:
+        return min(divisors, key=lambda d: (round(abs(np.log(d / target)), 3), d))
+    return 1 << max(1, int(np.ceil(np.log2(target))))
+
+
+def _sorted(values: list[Array]) -> Array:
+    """Ascending [len(values)] of a few scalars (odd-even transposition: no sort op, which is
+    slow under vmap on XLA CPU)."""
+    v = list(values)
+    for i in range(len(v)):
+        for j in range(i % 2, len(v) - 1, 2):
+            v[j], v[j + 1] = jnp.minimum(v[j], v[j + 1]), jnp.maximum(v[j], v[j + 1])
+    return jnp.stack(v)
 
 
 def top_indices(scores: Array, num: int, clean: Callable[[Array], Array] = lambda x: x) -> Array:
     """Indices [num] int32 of the ``num`` largest ``clean(scores)`` in decreasing order, equal
     scores in index order: exactly ``num`` rounds of argmax-then-remove. scores [n], num <= n.
 
-    Long rows go by blocks of L contiguous scores (a power of two near sqrt(n / num)): the
-    ``num`` best blocks by their maxima (found recursively, ties to the lower block) hold every
-    winner. A block ranked above a winner's block has a maximum that outranks the winner (a
-    higher score, or an equal one at a lower index, as blocks are contiguous), so ``num`` of
-    them would put ``num`` scores ahead of it. The rounds then run over those num * L scores. One max pass over the row replaces num argmax
-    passes. The last, shorter block is read as the row's last L scores (indices overlap with
-    its neighbour, which is harmless: rounds pick by value, then by least global index).
-    ``clean`` (elementwise, e.g. NaN -> lowest) is applied to every score read.
+    Long rows go by blocks of L contiguous scores (L near sqrt(n / num), `_block_size`): the
+    ``num`` best blocks by their maxima (ties to the lower block) hold every winner. A block
+    ranked above a winner's block has a maximum that outranks the winner (a higher score, or an
+    equal one at a lower index, as blocks are contiguous), so ``num`` of them would put ``num``
+    scores ahead of it. Both the block maxima and the num * L scores of the chosen blocks (in
+    index order) are then ranked the same way, recursively, down to rows of at most 28, where
+    argmax rounds are fast. One max pass over the row replaces num argmax passes. Where L does
+    not divide n, the last block is read as the row's last L scores and the chosen blocks'
+    scores go through argmax rounds (overlapping indices are harmless there: rounds pick by
+    value, then by least global index). ``clean`` (elementwise, e.g. NaN -> lowest) is applied
+    to every score read.
     """
     n = scores.shape[-1]
     size = _block_size(n, num)
     full = n // size
     if n <= _SHORT or full + (n % size > 0) <= num:
         return _argmax_rounds(clean(scores), num)
-    bmax = clean(scores[:full * size]).reshape(full, size).max(axis=-1)
-    if n % size:
-        bmax = jnp.concatenate([bmax, clean(scores[full * size:]).max(keepdims=True)])
+    if n % size == 0:
+        x = scores.reshape(full, size)
+        blocks = _sorted(list(top_indices(clean(x).max(axis=-1), num)))   # in index order
+        pos = top_indices(clean(x[blocks]).ravel(), num)                    # ties by position
+        return (blocks[pos // size] * size + pos % size).astype(jnp.int32)
+    bmax = jnp.concatenate([clean(scores[:full * size]).reshape(full, size).max(axis=-1),
+                            clean(scores[full * size:]).max(keepdims=True)])
     starts = jnp.minimum(top_indices(bmax, num) * size, n - size)
     index = (starts[:, None] + jnp.arange(size)).ravel()                      # [num * size]
     cand = clean(scores[index])
