@@ -24,6 +24,23 @@ class Method(NamedTuple):
     num_seeds: int
 
 
+def baseline_methods(eval_seeds: int) -> dict[str, Method]:
+    """The paper's hand-made baselines: RE and LPRE (``eval_seeds`` evaluation keys) and SP."""
+    from fapl_jax import policies
+
+    return {"RE": Method(policies.random_exploration(), None, False, eval_seeds),
+            "LPRE": Method(policies.learned_then_random(), None, False, eval_seeds),
+            "SP": Method(policies.sorting_policy(), None, False, 1)}
+
+
+def head_method(qf, params: Any) -> Method:
+    """The greedy policy of a trained Q-function; params [S, ...], one evaluation per seed."""
+    from fapl_jax import policies
+
+    return Method(policies.greedy_policy(qf), params, True,
+                  int(jax.tree_util.tree_leaves(params)[0].shape[0]))
+
+
 PAD_TO = 256  # samples are padded to a multiple of this: sets of similar size share a compile
 _LAST_COMPILED: list = []  # [(signature, jitted run_all)] of the last evaluation compiled
 

@@ -31,11 +31,7 @@ def test_synthetic_logits_are_deterministic_and_imagenet_like(file_2000):
 def baseline_rollouts(file_2000):
     logits, labels = file_2000
     spec = task.episode_spec(C)
-    methods = {
-        "RE": evaluation.Method(policies.random_exploration(), None, False, EVAL_SEEDS),
-        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, EVAL_SEEDS),
-        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
-    }
+    methods = evaluation.baseline_methods(EVAL_SEEDS)
     return cli._rollouts_in_batches(spec, methods, logits, labels, jax.random.PRNGKey(0), 700)
 
 

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 from examples.ring import task
-from fapl_jax import artifacts, evaluation, policies, training
+from fapl_jax import artifacts, evaluation, training
 from fapl_jax.curves import CurveLog
 
 TASK = "examples.ring"
@@ -70,15 +70,10 @@ def evaluate(args: argparse.Namespace) -> None:
     spec, samples = task.episode_spec(), task.make_split("test")
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     heads = _load_heads(ckpt, int(manifest["num_seeds"]), obs0)
-    n_seeds = int(manifest["num_seeds"])
     methods = {
-        "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
-        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
-        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
-        "FMP-1": evaluation.Method(policies.greedy_policy(task.fmp1()), heads["fmp1"], True,
-                                   n_seeds),
-        "FMP-2": evaluation.Method(policies.greedy_policy(task.fmp2()), heads["fmp2"], True,
-                                   n_seeds),
+        **evaluation.baseline_methods(args.eval_seeds),
+        "FMP-1": evaluation.head_method(task.fmp1(), heads["fmp1"]),
+        "FMP-2": evaluation.head_method(task.fmp2(), heads["fmp2"]),
     }
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
     summaries = evaluation.summarize_methods(

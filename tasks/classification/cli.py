@@ -207,14 +207,10 @@ def evaluate(args: argparse.Namespace) -> None:
     (logits, labels), fmp2_params, train_manifest, split = _load_run(ckpt, args.test_logits)
     num_actions = logits.shape[1]
     spec = task.episode_spec(num_actions)
-    num_seeds = jax.tree_util.tree_leaves(fmp2_params)[0].shape[0]
     methods = {
-        "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
-        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
-        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+        **evaluation.baseline_methods(args.eval_seeds),
         "FMP-1": evaluation.Method(policies.greedy_policy(task.fmp1(num_actions)), {}, False, 1),
-        "FMP-2": evaluation.Method(policies.greedy_policy(task.fmp2(num_actions)), fmp2_params,
-                                   True, num_seeds),
+        "FMP-2": evaluation.head_method(task.fmp2(num_actions), fmp2_params),
     }
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
     batch = min(args.eval_batch, len(labels))

@@ -365,8 +365,7 @@ def _methods_for_k(ckpt: Path, manifest: dict, k: int, size: int, channels: int,
         if info is None:
             continue
         qf, params = load_head(ckpt, k, method, size, channels, obs0, int(info["num_seeds"]))
-        methods[method] = evaluation.Method(policies.greedy_policy(qf), params, True,
-                                            int(info["num_seeds"]))
+        methods[method] = evaluation.head_method(qf, params)
     return methods
 
 

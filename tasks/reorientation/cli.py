@@ -214,19 +214,15 @@ def evaluate(args: argparse.Namespace) -> None:
     ckpt = Path(args.checkpoints)
     test, samples, fa, train_manifest, c_ref = _load_run(ckpt, args.tables)
     spec = task.episode_spec(c_ref)
-    num_seeds = jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0]
+    num_seeds = int(jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0])
     bandwidth = (train_manifest.get("sp_sim") or {}).get("bandwidth")
     if bandwidth is None:
         print(f"note: --checkpoints {ckpt} predate SP-sim (no bandwidth in manifest.json): SP-sim is "
               f"left out; retrain with `python train.py --task {TASK}` to include it")
     methods = {
-        "RE": evaluation.Method(policies.random_exploration(), None, False, args.eval_seeds),
-        "LPRE": evaluation.Method(policies.learned_then_random(), None, False, args.eval_seeds),
-        "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
-        "FMP-1": evaluation.Method(policies.greedy_policy(task.fmp1()), fa["fmp1"], True,
-                                   num_seeds),
-        "FMP-2": evaluation.Method(policies.greedy_policy(task.fmp2()), fa["fmp2"], True,
-                                   num_seeds),
+        **evaluation.baseline_methods(args.eval_seeds),
+        "FMP-1": evaluation.head_method(task.fmp1(), fa["fmp1"]),
+        "FMP-2": evaluation.head_method(task.fmp2(), fa["fmp2"]),
         "Oracle": evaluation.Method(oracle_policy(), None, False, 1),
     }
     if bandwidth is not None:
