@@ -71,21 +71,21 @@ def summary_lines(results: dict[str, dict], seconds: dict[str, float]) -> list[s
     ordered = lambda methods, order: [n for n in order if n in methods] + sorted(
         n for n in methods if n not in order)
 
-    lines = []
+    def rows(methods: dict, order: tuple, paper: dict, idx: tuple[int, ...], with_pc: bool):
+        """One line per method: tsr/% tns (100/pc) | the paper's values at ``idx``."""
+        for name in ordered(methods, order):
+            s = methods[name]
+            cell = _cell(s["tsr"], s["tns"], s["pc_inv"] if with_pc else None)
+            yield f"  {name:<8} {cell}{' |' if with_pc else '   |'} {_paper(paper.get(name), idx)}"
+
     c = results["classification"]
-    lines += [f"Classification ({c['split']}, {c['num_samples']} samples, {c['num_actions']} "
-              f"actions; {seconds['classification']:.0f} s)   tsr/%   tns   | paper tsr / tns"]
-    for name in ordered(c["methods"], C_ORDER):
-        s = c["methods"][name]
-        lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'])}   | "
-                     f"{_paper(PAPER_TABLE_I.get(name), (0, 1))}")
+    lines = [f"Classification ({c['split']}, {c['num_samples']} samples, {c['num_actions']} "
+             f"actions; {seconds['classification']:.0f} s)   tsr/%   tns   | paper tsr / tns"]
+    lines += rows(c["methods"], C_ORDER, PAPER_TABLE_I, (0, 1), with_pc=False)
     r = results["reorientation"]
     lines += [f"Reorientation ({r['num_samples']} test samples; "
               f"{seconds['reorientation']:.0f} s)   tsr/%   tns 100/pc | paper tsr / 100/pc / tns"]
-    for name in ordered(r["methods"], R_ORDER):
-        s = r["methods"][name]
-        lines.append(f"  {name:<8} {_cell(s['tsr'], s['tns'], s['pc_inv'])} | "
-                     f"{_paper(PAPER_TABLE_III.get(name), (0, 1, 2))}")
+    lines += rows(r["methods"], R_ORDER, PAPER_TABLE_III, (0, 1, 2), with_pc=True)
     loc = results["localization"]
     ks = sorted(loc["k"], key=int)
     lines += [f"Localization (avg of the sequences; {seconds['localization']:.0f} s)  "
