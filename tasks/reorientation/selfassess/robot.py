@@ -42,6 +42,7 @@ LINKS = (
 LINK_NAMES = tuple(n for n, *_ in LINKS)
 LINK_RADII = np.array([r for *_, r in LINKS])
 NUM_LINKS = len(LINKS)
+LINK_BODY = np.array([b for _, _, _, b, _, _ in LINKS])   # the DH frame (rigid body) each capsule moves with
 _FA = np.array([a for _, a, _, _, _, _ in LINKS])
 _OA = np.array([o for _, _, o, _, _, _ in LINKS])
 _FB = np.array([b for _, _, _, b, _, _ in LINKS])
