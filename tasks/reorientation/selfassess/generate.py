@@ -38,7 +38,7 @@ from .stats import table_stats
 from .tables import (TableError, concat, concat_plans, load_plans, load_table, plans_path, samples_to_plans,
                      samples_to_table, save_json, save_plans, save_table)
 
-GENERATOR_VERSION = "2.1"
+GENERATOR_VERSION = "3.0"
 DEFAULT_SIZES = {"train": 3048, "test": 207}
 SPLIT_ID = {"train": 0, "test": 1}
 
@@ -315,8 +315,10 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
             "num_candidates": fz.NUM_CANDIDATES, "grasps_per_object": NUM_GRASPS, "lift_m": fz.LIFT,
             "edge_resolution_rad": RESOLUTION, "max_g1": fz.MAX_G1, "max_g2": fz.MAX_G2,
             "spots": wc.SPOTS.tolist(), "obstacles": {k: v.tolist() for k, v in wc.OBSTACLES.items()},
-            "collision_model": ("capsules on the UR5 links (ur_description offsets: shoulder 0.13585 m, elbow "
-                                "-0.1197 m), exact gripper boxes, object mesh (FCL); see selfassess/robot.py"),
+            "collision_model": ("capsules enclosing the official UR5 collision meshes (data/reorientation/"
+                                "arm_capsules.json, python -m tasks.reorientation.fit_arm), exact gripper boxes, "
+                                "object mesh (FCL); see selfassess/robot.py"),
+            "arm_model_sha256": rb.ARM_MODEL_SHA256,
             "link_radii_m": dict(zip(rb.LINK_NAMES, rb.LINK_RADII.tolist())),
             "plan_margins_m": {k: getattr(wc.PLAN, k) for k in wc.PLAN.__dataclass_fields__},
             "cert_margins_m": {k: getattr(wc.CERT, k) for k in wc.CERT.__dataclass_fields__},

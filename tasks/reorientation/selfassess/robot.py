@@ -19,34 +19,44 @@ box), and between two robot bodies their distance must be at least m (one of the
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+
 import numpy as np
 
-from .kinematics import D, fk_frames
+from .kinematics import fk_frames
 
-SHOULDER_OFFSET = 0.13585          # ur_description: shoulder -> upper arm, along the shoulder axis
-ELBOW_OFFSET = -0.1197             # ur_description: upper arm -> forearm, along the elbow axis
-FOREARM_OFFSET = SHOULDER_OFFSET + ELBOW_OFFSET       # 0.01615; wrist 1 then sits at d4 = 0.10915
+ARM_MODEL = os.path.join(os.path.dirname(__file__), "..", "..", "..", "data", "reorientation", "arm_capsules.json")
 
-# (name, frame a, offset along z_a, frame b, offset along z_b, radius): capsule from
-# O_a + off_a * z_a to O_b + off_b * z_b, with O_k, z_k the DH frame origins / z axes (0 = base)
-LINKS = (
-    ("base", 0, 0.0, 0, D[0], 0.075),                            # base + shoulder column
-    ("shoulder", 1, 0.0, 1, SHOULDER_OFFSET, 0.060),             # joint-2 housing
-    ("upper_arm", 1, SHOULDER_OFFSET, 2, SHOULDER_OFFSET, 0.060),
-    ("elbow", 2, SHOULDER_OFFSET, 2, FOREARM_OFFSET, 0.060),     # joint-3 housing
-    ("forearm", 2, FOREARM_OFFSET, 3, FOREARM_OFFSET, 0.050),
-    ("wrist1", 3, FOREARM_OFFSET, 4, 0.0, 0.045),                # O_4 = O_3 + d4 z_3
-    ("wrist2", 4, 0.0, 5, 0.0, 0.045),
-    ("wrist3", 5, 0.0, 6, 0.0, 0.045),                           # -> flange
-)
-LINK_NAMES = tuple(n for n, *_ in LINKS)
-LINK_RADII = np.array([r for *_, r in LINKS])
-NUM_LINKS = len(LINKS)
-LINK_BODY = np.array([b for _, _, _, b, _, _ in LINKS])   # the DH frame (rigid body) each capsule moves with
-_FA = np.array([a for _, a, _, _, _, _ in LINKS])
-_OA = np.array([o for _, _, o, _, _, _ in LINKS])
-_FB = np.array([b for _, _, _, b, _, _ in LINKS])
-_OB = np.array([o for _, _, _, _, o, _ in LINKS])
+
+def _load_capsules(path: str) -> list[dict]:
+    """The fitted capsules of `tasks.reorientation.fit_arm`, validated (one-line errors)."""
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+        caps = doc["capsules"]
+        for c in caps:
+            assert len(c["p0"]) == len(c["p1"]) == 3 and c["radius"] > 0 and 0 <= c["body"] <= 6
+    except (OSError, ValueError, KeyError, TypeError, AssertionError) as e:
+        raise RuntimeError(f"{path}: unreadable arm model ({type(e).__name__}: {e}); rebuild it with "
+                           "`python -m tasks.reorientation.fit_arm`") from None
+    return caps
+
+
+_CAPS = _load_capsules(ARM_MODEL)
+# fingerprint of the geometry (not of the file's timings): tables record it, verify / execute compare it
+ARM_MODEL_SHA256 = hashlib.sha256(json.dumps(_CAPS, sort_keys=True).encode()).hexdigest()
+LINK_NAMES = tuple(c["name"] for c in _CAPS)              # capsule names (several per link)
+LINK_OF = tuple(c["link"] for c in _CAPS)                 # the UR5 link each capsule encloses
+LINK_BODY = np.array([c["body"] for c in _CAPS])          # the DH frame (rigid body) each capsule moves with
+LINK_RADII = np.array([c["radius"] for c in _CAPS])
+NUM_LINKS = len(_CAPS)
+_P0 = np.array([c["p0"] for c in _CAPS])                  # [L, 3] end points in the body frame
+_P1 = np.array([c["p1"] for c in _CAPS])
+# the base and the shoulder (which only turns about the vertical joint-1 axis, real bottom 24 mm up)
+# keep their height whatever q: they are left out of the table test
+_NOT_BASE = np.array([b >= 2 for b in LINK_BODY])
 
 # gripper, flange frame (z = approach, y = closing): (centre, half extents) of palm and open fingers
 TCP_OFFSET = 0.143
@@ -59,30 +69,27 @@ GRIPPER_BOXES = np.array([
 ])
 GRIPPER_NAMES = ("palm", "finger_left", "finger_right")
 
-# Self pairs that can touch (link, link) and (link, gripper box). Adjacent parts share a joint and
-# are exempt; pairs that the geometry keeps apart whatever q are left out (the test
-# `test_self_pairs_complete` samples random q and checks that they never touch):
-#   upper arm vs forearm (0.12 m apart along the parallel axes > 0.11), wrist 2 / wrist 3 vs
-#   gripper (the palm starts d6 beyond the wrist-2 plane), wrist 1 vs wrist 3 (>= d5 > 0.09).
-# forearm vs wrist 2 always touch at the wrist-1 housing (0.093 m < 0.095); there the distal part
-# of wrist 2 is checked instead (`WRIST2_TIP`: from 0.05 m beyond O_4 to O_5).
-SELF_LINK_PAIRS = (
-    (0, 4), (0, 5), (0, 6), (0, 7),
-    (1, 4), (1, 5), (1, 6), (1, 7),
-    (2, 5), (2, 6), (2, 7),
-    (3, 6), (3, 7),
-    (4, 7),
-)
-WRIST2_TIP = 0.05
-SELF_GRIPPER_LINKS = (0, 1, 2, 3, 4, 5)       # links checked against every gripper box
+# Self pairs. Link pairs follow ur5.srdf: every pair it does not disable ("Adjacent" / "Never")
+# is checked, capsule by capsule, except the capsule pairs `STRUCTURAL` that the enclosing model
+# makes touch at most configurations while the real meshes do not (measured over random q by
+# tests/reorientation/test_arm_model.py; verify --meshes checks those pairs on the real meshes).
+SRDF_ENABLED = (("base", "forearm"), ("base", "wrist2"), ("base", "wrist3"), ("shoulder", "forearm"),
+                ("shoulder", "wrist3"), ("upper_arm", "wrist1"), ("upper_arm", "wrist2"), ("upper_arm", "wrist3"),
+                ("forearm", "wrist2"), ("forearm", "wrist3"))
+STRUCTURAL = (("forearm_wrist", "wrist2"),)
+SELF_LINK_PAIRS = tuple((i, j) for i in range(NUM_LINKS) for j in range(NUM_LINKS)
+                        if (LINK_OF[i], LINK_OF[j]) in SRDF_ENABLED
+                        and (LINK_NAMES[i], LINK_NAMES[j]) not in STRUCTURAL)
+# the gripper hangs off wrist 3; wrist 2 and wrist 3 hold it at a fixed distance (joint 6 turns it
+# about its own axis), so only the links up to wrist 1 can reach it
+SELF_GRIPPER_LINKS = tuple(k for k in range(NUM_LINKS) if LINK_OF[k] in ("base", "shoulder", "upper_arm", "forearm", "wrist1"))
 
 
 def link_segments(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Capsule end points ``(p0, p1) [B, L, 3]`` for FK frames ``F [B, 7, 4, 4]``."""
-    O, Z = F[..., :3, 3], F[..., :3, 2]
-    p0 = O[:, _FA] + _OA[None, :, None] * Z[:, _FA]
-    p1 = O[:, _FB] + _OB[None, :, None] * Z[:, _FB]
-    return p0, p1
+    Fb = F[:, LINK_BODY]
+    R, t = Fb[..., :3, :3], Fb[..., :3, 3]
+    return np.einsum("blij,lj->bli", R, _P0) + t, np.einsum("blij,lj->bli", R, _P1) + t
 
 
 def gripper_frames(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -202,7 +209,7 @@ def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: float
     lo, hi = robot_aabbs(p0, p1, r, R, gc, gh)                   # [B, L + 3, 3]
     hit = np.zeros(len(q), bool)
     if table is not None:                                        # exact lowest points; the base stands on the table
-        zc = np.minimum(p0[:, 1:, 2], p1[:, 1:, 2]) - LINK_RADII[1:]
+        zc = np.minimum(p0[:, _NOT_BASE, 2], p1[:, _NOT_BASE, 2]) - LINK_RADII[_NOT_BASE]
         zb = gc[..., 2] - np.abs(R[:, 2]) @ GRIPPER_BOXES[:, 1].T
         hit |= (zc.min(axis=1) < table) | (zb.min(axis=1) < table)
     if len(env_boxes):
@@ -240,10 +247,6 @@ def self_hits(F: np.ndarray, margin: float, geo: tuple | None = None) -> np.ndar
         i, j = _PA[k], _PB[k]
         d2 = seg_seg_dist2(p0[b, i], p1[b, i], p0[b, j], p1[b, j])
         hit[b[d2 < (r[i] + r[j] - margin) ** 2]] = True
-    # forearm vs the distal part of wrist 2
-    u = p1[:, 6] - p0[:, 6]
-    tip0 = p0[:, 6] + WRIST2_TIP * u / np.linalg.norm(u, axis=-1, keepdims=True)
-    hit |= seg_seg_dist2(p0[:, 4], p1[:, 4], tip0, p1[:, 6]) < (r[4] + r[6] - margin) ** 2
     # links (not grown) vs gripper boxes (grown): the segment in the box frame vs the box
     b, g, k = np.nonzero(_overlap(lo[:, None, _GL], hi[:, None, _GL], lo[:, NUM_LINKS:, None], hi[:, NUM_LINKS:, None]))
     if len(b):

@@ -89,18 +89,7 @@ class Scene:
             d = _depth(a, b)
             if d is not None:
                 out.append((na, nb, d))
-        return out + self._wrist2_tip()
-
-    def _wrist2_tip(self) -> list[tuple[str, str, float]]:
-        """Forearm vs the distal part of wrist 2 (`robot.WRIST2_TIP`; the two always meet at wrist 1)."""
-        T = np.asarray(self.links[6].getTransform().getTranslation())
-        R = np.asarray(self.links[6].getTransform().getRotation())
-        L = self.lengths[6]
-        tip_len = L - rb.WRIST2_TIP
-        tip = fcl.CollisionObject(fcl.Capsule(rb.LINK_RADII[6], tip_len))
-        tip.setTransform(_tf(R, T + R[:, 2] * (L - tip_len) / 2))
-        d = _depth(self.links[4], tip)
-        return [] if d is None else [("forearm", "wrist2_tip", d)]
+        return out
 
 
 def verify_plan(scene: Scene, obj: fcl.CollisionObject, hull: np.ndarray, plans: dict, p: int,
