@@ -1,10 +1,12 @@
-"""The exact collision geometry of the UR5 + gripper, and exact batched NumPy tests on it.
+"""The collision geometry of the UR5 + gripper, and exact batched NumPy tests on it.
 
-The arm is a chain of capsules placed on the real UR5 link geometry (ur_description), not on the
-DH line: the upper arm runs `SHOULDER_OFFSET` = 0.13585 m along the shoulder axis from the DH
-frame origins, the forearm `SHOULDER_OFFSET + ELBOW_OFFSET` = 0.01615 m (elbow offset -0.1197 m),
-and the joint housings join them (see `LINKS`). The gripper is three boxes (palm + two open
-fingers). All tests here are exact for this geometry (no sphere covers):
+The arm is 11 capsules that enclose the official UR5 collision meshes (ur_description), fitted by
+`python -m tasks.reorientation.fit_arm` and loaded from ``data/reorientation/arm_capsules.json``
+(end points in the DH frame of the body each capsule moves with, radii; one to three capsules
+per link, along the joint housings and the tubes). Every mesh triangle lies in one capsule, so
+the model contains the real arm: a state the capsules clear is clear for the real robot
+(tests/reorientation/test_arm_model.py checks it against the meshes and prints the inflation).
+The gripper is three boxes (palm + two open fingers). All tests here are exact for this geometry:
 
 - capsule vs capsule: closed-form segment-segment distance;
 - capsule vs box (axis-aligned obstacles, or an oriented gripper box): the squared distance of a

@@ -180,6 +180,37 @@ def load_split(split: str, folder: str = "data/reorientation/tables") -> tuple[d
     return t, manifest
 
 
+def check_geometry(manifest: dict, where: str, object_hash: str | None = None, arm_hash: str | None = None,
+                   allow: bool = False) -> list[str]:
+    """Refuse tables made on other geometry than this checkout rebuilds: one-line `TableError`
+    naming both hashes (the object set's, and the arm model's where ``arm_hash`` is given). With
+    ``allow`` the mismatches are returned as warnings instead."""
+    problems = []
+    if object_hash is not None and manifest.get("object_set_hash") != object_hash:
+        problems.append(f"object-set hash {str(manifest.get('object_set_hash'))[:12]} in the tables, "
+                        f"{object_hash[:12]} from the meshes rebuilt here")
+    stored_arm = manifest.get("parameters", {}).get("arm_model_sha256")
+    if arm_hash is not None and stored_arm != arm_hash:
+        problems.append(f"arm-model hash {str(stored_arm)[:12]} in the tables, {arm_hash[:12]} in "
+                        "data/reorientation/arm_capsules.json")
+    if problems and not allow:
+        raise TableError(f"{where}: made on other geometry ({'; '.join(problems)}); install by "
+                         "requirements.lock and regenerate, or pass --allow-other-geometry")
+    return problems
+
+
+def read_manifest(folder: str) -> dict:
+    """``folder/manifest.json``, or a one-line `TableError`."""
+    mpath = os.path.join(folder, "manifest.json")
+    try:
+        with open(mpath) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise TableError(f"{mpath}: no manifest; generate the tables with python -m tasks.reorientation.generate") from None
+    except json.JSONDecodeError as e:
+        raise TableError(f"{mpath}: not valid JSON ({e.msg} at line {e.lineno}); regenerate the tables") from None
+
+
 # ------------------------------------------------------------------ plans (the certified motions of every passing candidate)
 PLAN_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
     "plan_index": ("int64", ()),            # [P] sample index (matches the table's ``index``)

@@ -12,6 +12,14 @@ segments the object held by the stored grasp vs the obstacles, the arm links and
 hull may dip `workcell.LIFT_TABLE_TOL` below z = 0 only on a lift / lowering). A violation is a
 state in contact; the report lists each with the segment, the body pair and the penetration
 depth FCL reports. Exit status 1 if there is any violation.
+
+With ``--meshes DIR`` (a folder in the layout of ``../shared/reference/ur5``: base.stl ...
+wrist3.stl, default_kinematics.yaml) the arm is the real UR5 collision meshes instead of the
+planner's capsules (`MeshScene`; the forearm at both quoted elbow offsets), self contacts are
+checked on every link pair ur5.srdf does not disable and between the gripper and every link but
+wrist 3 (which carries it): a check of the plans that does not rest on the planner's arm model.
+Tables whose object set (or, without ``--meshes``, arm model) differs from what this checkout
+builds are refused unless ``--allow-other-geometry``.
 """
 
 from __future__ import annotations
@@ -29,8 +37,8 @@ from . import robot as rb
 from . import workcell as wc
 from .feasibility import SEGMENTS, dense
 from .kinematics import fk_frames
-from .objects import get_objects
-from .tables import TableError, load_plans, load_table, plans_path
+from .objects import get_objects, object_set_hash
+from .tables import TableError, check_geometry, load_plans, load_table, plans_path, read_manifest
 
 _REQ = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
 
@@ -73,6 +81,9 @@ class Scene:
     def robot_bodies(self):
         return [(n, o) for n, o in zip(rb.LINK_NAMES, self.links)] + list(zip(rb.GRIPPER_NAMES, self.grip))
 
+    def arm_bodies(self):
+        return list(zip(rb.LINK_NAMES, self.links))
+
     def robot_contacts(self) -> list[tuple[str, str, float]]:
         """(body, body, depth) of every robot contact with the table, obstacles or itself."""
         out = []
@@ -90,6 +101,64 @@ class Scene:
             if d is not None:
                 out.append((na, nb, d))
         return out
+
+
+def _bvh(V: np.ndarray, F: np.ndarray) -> fcl.CollisionObject:
+    m = fcl.BVHModel()
+    m.beginModel(len(V), len(F))
+    m.addSubModel(np.asarray(V, np.float64), np.asarray(F, np.int32))
+    m.endModel()
+    return fcl.CollisionObject(m)
+
+
+class MeshScene(Scene):
+    """`Scene` with the real UR5 link meshes (from a reference folder) in place of the capsules."""
+
+    def __init__(self, folder: str):
+        super().__init__()
+        import trimesh
+
+        from . import arm_reference as ar
+        self.mesh_links, self.mesh_names, self.mesh_body, self.mesh_T = [], [], [], []
+        for e in ar.ELBOW_OFFSETS:
+            C = ar.mesh_in_dh(folder, e)
+            for b, (name, f) in enumerate(zip(ar.LINK_NAMES, ar.LINK_FILES)):
+                if b != 3 and e != ar.ELBOW_OFFSETS[0]:
+                    continue
+                m = trimesh.load(os.path.join(folder, f), force="mesh")
+                self.mesh_links.append(_bvh(m.vertices, m.faces))
+                self.mesh_names.append(name if b != 3 else f"forearm@{e:g}")
+                self.mesh_body.append(b)
+                self.mesh_T.append(C[b])
+        link = [n.split("@")[0] for n in self.mesh_names]
+        self.self_pairs = [(i, j) for i in range(len(link)) for j in range(len(link))
+                           if (link[i], link[j]) in rb.SRDF_ENABLED]
+        self.grip_links = [i for i, n in enumerate(link) if n != "wrist3"]
+
+    def place_robot(self, F: np.ndarray) -> None:
+        for o, b, T in zip(self.mesh_links, self.mesh_body, self.mesh_T):
+            W = F[b] @ T
+            o.setTransform(_tf(W[:3, :3], W[:3, 3]))
+        R, gc = rb.gripper_frames(F[None])
+        for g, o in enumerate(self.grip):
+            o.setTransform(_tf(R[0], gc[0, g]))
+
+    def robot_bodies(self):
+        return list(zip(self.mesh_names, self.mesh_links)) + list(zip(rb.GRIPPER_NAMES, self.grip))
+
+    def arm_bodies(self):
+        return list(zip(self.mesh_names, self.mesh_links))
+
+    def robot_contacts(self) -> list[tuple[str, str, float]]:
+        out = []
+        for name, o in self.robot_bodies():
+            if name == "base":                                   # stands on the table
+                continue
+            out += [(name, en, d) for en, e in self.env.items() if (d := _depth(o, e)) is not None]
+        pairs = [(self.mesh_names[i], self.mesh_links[i], self.mesh_names[j], self.mesh_links[j]) for i, j in self.self_pairs]
+        pairs += [(self.mesh_names[k], self.mesh_links[k], gn, go) for k in self.grip_links
+                  for gn, go in zip(rb.GRIPPER_NAMES, self.grip)]
+        return out + [(na, nb, d) for na, a, nb, b in pairs if (d := _depth(a, b)) is not None]
 
 
 def verify_plan(scene: Scene, obj: fcl.CollisionObject, hull: np.ndarray, plans: dict, p: int,
@@ -114,8 +183,7 @@ def verify_plan(scene: Scene, obj: fcl.CollisionObject, hull: np.ndarray, plans:
                 obj.setTransform(_tf(W[:3, :3], W[:3, 3]))
                 hits += [("object", en, d) for en, e in scene.env.items() if en != "table"
                          and (d := _depth(obj, e)) is not None]
-                hits += [("object", ln, d) for ln, lo in zip(rb.LINK_NAMES, scene.links)
-                         if (d := _depth(obj, lo)) is not None]
+                hits += [("object", ln, d) for ln, lo in scene.arm_bodies() if (d := _depth(obj, lo)) is not None]
                 zmin = float((hull @ W[:3, :3].T + W[:3, 3])[:, 2].min())
                 floor = -wc.LIFT_TABLE_TOL if kind == "lift" else 0.0
                 if zmin < floor:
@@ -126,17 +194,21 @@ def verify_plan(scene: Scene, obj: fcl.CollisionObject, hull: np.ndarray, plans:
 
 
 def verify(tables: str, split: str, sample: int | None, seed: int, resolution: float,
-           objects_dir: str | None = None) -> dict:
-    """Re-check the plans of one split (all, or ``sample`` of them drawn with ``seed``); a report dict."""
+           objects_dir: str | None = None, meshes: str | None = None, allow_other: bool = False) -> dict:
+    """Re-check the plans of one split (all, or ``sample`` of them drawn with ``seed``) on the
+    capsules, or on the real link meshes of the folder ``meshes``; a report dict."""
     path = os.path.join(tables, f"{split}.npz")
+    manifest = read_manifest(tables)
     t = load_table(path)
     plans = load_plans(plans_path(path), t)
     objects = get_objects(objects_dir)
+    warnings = check_geometry(manifest, tables, object_set_hash(objects), None if meshes else rb.ARM_MODEL_SHA256,
+                              allow=allow_other)
     P = len(plans["plan_index"])
     chosen = np.arange(P) if sample is None or sample >= P else np.sort(
         np.random.default_rng(seed).choice(P, sample, replace=False))
     row = {int(i): r for r, i in enumerate(t["index"])}
-    scene, cache = Scene(), {}
+    scene, cache = (Scene() if meshes is None else MeshScene(meshes)), {}
     t0 = time.time()
     violations, states = [], 0
     for p in chosen:
@@ -162,6 +234,8 @@ def verify(tables: str, split: str, sample: int | None, seed: int, resolution: f
     import hashlib
     digest = {os.path.basename(f): hashlib.sha256(open(f, "rb").read()).hexdigest() for f in (path, plans_path(path))}
     return {"tables": tables, "split": split, "sha256": digest, "sample_seed": seed,
+            "arm": "capsules (data/reorientation/arm_capsules.json)" if meshes is None else f"meshes in {meshes}",
+            "geometry_warnings": warnings,
             "plans_total": P, "plans_checked": int(len(chosen)),
             "states_checked": int(states), "resolution_rad": resolution, "margin_m": 0.0,
             "plans_with_violations": len(bad), "violations": violations[:50],
@@ -177,14 +251,23 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the --sample draw")
     p.add_argument("--resolution", type=float, default=0.005, help="max joint step (rad) between checked states")
     p.add_argument("--objects", default=None, help="the --objects folder the tables were generated with")
+    p.add_argument("--meshes", default=None, help="check the real UR5 link meshes of this folder (the layout of "
+                   "../shared/reference/ur5) instead of the planner's capsules")
+    p.add_argument("--allow-other-geometry", action="store_true",
+                   help="check tables whose object set / arm model differs from this checkout's (warned in the report)")
     p.add_argument("--json", default=None, help="also write the report here")
     a = p.parse_args(argv)
+    if a.meshes is not None:
+        from .arm_reference import LINK_FILES
+        lacking = [f for f in LINK_FILES + ("default_kinematics.yaml",) if not os.path.isfile(os.path.join(a.meshes, f))]
+        if lacking:
+            p.error(f"--meshes {a.meshes!r} lacks {', '.join(lacking)}; pass a folder laid out like ../shared/reference/ur5")
     if a.sample is not None and a.sample < 1:
         p.error(f"--sample must be >= 1 (got {a.sample})")
     if not 0 < a.resolution <= 0.05:
         p.error(f"--resolution must be in (0, 0.05] rad (got {a.resolution})")
     try:
-        rep = verify(a.tables, a.split, a.sample, a.seed, a.resolution, a.objects)
+        rep = verify(a.tables, a.split, a.sample, a.seed, a.resolution, a.objects, a.meshes, a.allow_other_geometry)
     except (TableError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
