@@ -137,7 +137,7 @@ def read_run_manifest(folder: str | os.PathLike, task: str, required: tuple[str,
     file it lists has its recorded sha256. Any problem is a one-line UserError.
     """
     folder = Path(folder)
-    fix = f"rebuild with `python train.py --task {task} --out {folder}`"
+    fix = f"rebuild with `{rebuild_command(task, folder)}`"
     path = folder / "manifest.json"
     if not folder.is_dir():
         raise UserError(f"--checkpoints {folder}: the folder is missing; make one with "
@@ -160,6 +160,20 @@ def read_run_manifest(folder: str | os.PathLike, task: str, required: tuple[str,
     return manifest
 
 
+def check_pi0_match(head_manifest: dict, pi0_path: str | os.PathLike,
+                    head_path: str | os.PathLike, task: str) -> None:
+    """Refuse a head whose manifest records another pi0 (sha256) than the folder's file:
+    the folder mixes two runs. Heads written before heads recorded it are not checked."""
+    want = head_manifest.get("pi0_sha256")
+    if not want:
+        return
+    have = file_sha256(pi0_path)
+    if have != want:
+        raise UserError(f"{head_path} was trained against another pi0 (sha256 {want[:12]}) "
+                        f"than {pi0_path} (sha256 {have[:12]}): the folder mixes two runs; "
+                        f"rebuild it with `{rebuild_command(task, Path(head_path).parent)}`")
+
+
 def _shape_mismatches(template: Any, loaded: Any) -> list[str]:
     flat_t = dict(jax.tree_util.tree_flatten_with_path(template)[0])
     flat_l = dict(jax.tree_util.tree_flatten_with_path(loaded)[0])
@@ -174,13 +188,26 @@ def _shape_mismatches(template: Any, loaded: Any) -> list[str]:
     return problems
 
 
-def load_checkpoint(path: str | os.PathLike, template: Any, task: str) -> tuple[Any, dict]:
+def rebuild_command(task: str, folder: str | os.PathLike) -> str:
+    """The train.py command that rebuilds ``folder`` and is accepted as it stands: the
+    published path (not a staging folder), with --force where the folder holds a complete
+    run or lies inside the shipped data/ (both refused without it)."""
+    from fapl_jax.cli_checks import SHIPPED, _inside
+
+    folder = public_path(folder)
+    force = (folder / "manifest.json").is_file() or _inside(folder, SHIPPED)
+    return f"python train.py --task {task} --out {folder}{' --force' if force else ''}"
+
+
+def load_checkpoint(path: str | os.PathLike, template: Any, task: str,
+                    hint: str | None = None) -> tuple[Any, dict]:
     """Load params shaped like ``template`` (a pytree with the expected shapes).
 
-    Raises UserError (one line) on a missing/corrupt file, another task, or other shapes.
+    Raises UserError (one line) on a missing/corrupt file, another task, or other shapes;
+    it ends with ``hint`` (default: the command that rebuilds the folder).
     """
     path = Path(path)
-    rebuild = f"rebuild it with `python train.py --task {task} --out {path.parent}`"
+    rebuild = hint or f"rebuild it with `{rebuild_command(task, path.parent)}`"
     if not path.is_file():
         raise UserError(f"checkpoint {path} not found: {rebuild}")
     try:
@@ -231,7 +258,11 @@ def staging_dir(out: str | os.PathLike) -> Path:
 def _seed_from(src: Path, dst: Path) -> None:
     """Hard-link (copy where links fail) src's files into dst. Safe because every artifact is
     replaced by rename, never rewritten in place, so a link never changes the old run."""
+    from fapl_jax.run_lock import LOCK_NAME
+
     for item in src.iterdir():
+        if item.name == LOCK_NAME:
+            continue
         target = dst / item.name
         if item.is_dir():
             shutil.copytree(item, target, copy_function=_link_or_copy, dirs_exist_ok=True)
@@ -276,21 +307,67 @@ def swap_in(work: Path, out: Path) -> None:
     shutil.rmtree(trash)
 
 
+def public_path(path: str | os.PathLike) -> Path:
+    """``path`` as it will be once its run is published: a ``.NAME.partial`` component (the
+    staging folder) becomes ``NAME``. For messages and hints that outlive the staging folder."""
+    parts = [p[1:-len(".partial")] if p.startswith(".") and p.endswith(".partial") and
+             len(p) > len("..partial") else p for p in Path(path).parts]
+    return Path(*parts) if parts else Path(path)
+
+
+def _new_work(work: Path, out: Path) -> list[Path]:
+    """Files in ``work`` that are not links to (or the lock of) the run in ``out``: the
+    resumable work a failed run would lose if its staging folder were removed."""
+    from fapl_jax.run_lock import LOCK_NAME
+
+    found = []
+    for item in work.rglob("*"):
+        if item.is_dir() or item.name == LOCK_NAME and item.parent == work:
+            continue
+        twin = out / item.relative_to(work)
+        try:
+            if twin.is_file() and os.path.samefile(item, twin):
+                continue
+        except OSError:
+            pass
+        found.append(item)
+    return found
+
+
 @contextlib.contextmanager
-def staged_folder(out: str | os.PathLike):
+def staged_folder(out: str | os.PathLike, flag: str = "--out", recheck: Callable | None = None):
     """Yield the folder to build a run in; on success it replaces ``out`` in one rename.
 
     The run is built in ``staging_dir(out)``, which starts as links to ``out``'s files (so
-    "train or reuse" still finds an unchanged pi0). If the body raises or is interrupted, ``out``
-    is untouched and the staging folder is kept: rerunning the same command continues there.
+    "train or reuse" still finds an unchanged pi0). The folder is locked for the whole run
+    (`fapl_jax.run_lock`): a second run into the same ``out`` is refused, naming this one.
+    ``recheck()`` runs once the lock is held (checks that another run may have made stale).
+    If the body raises or is interrupted, ``out`` is untouched; the staging folder is kept
+    when it holds resumable work (rerunning the same command continues there) and removed
+    when it holds nothing new.
     """
+    from fapl_jax import run_lock
+
     out = Path(out)
     work = staging_dir(out)
-    if work.is_dir():
-        print(f"continuing the unfinished run in {work}")
-    else:
-        work.mkdir(parents=True)
-        if out.is_dir():
-            _seed_from(out, work)
-    yield work
-    swap_in(work, out)
+    existed = work.is_dir()
+    with run_lock.hold(work, flag, out) as lock:
+        try:
+            if recheck is not None:
+                recheck()
+            if existed and any(p.name != run_lock.LOCK_NAME for p in work.iterdir()):
+                print(f"continuing the unfinished run in {work}")
+            elif out.is_dir():
+                _seed_from(out, work)
+        except BaseException:
+            if not existed:
+                shutil.rmtree(work, ignore_errors=True)
+            raise
+        try:
+            yield work
+        except BaseException:
+            if not _new_work(work, out):
+                shutil.rmtree(work, ignore_errors=True)
+            raise
+        swap_in(work, out)
+        run_lock.release_file(out / lock.name)

@@ -38,15 +38,16 @@ from tqdm.auto import tqdm
 from fapl_jax import artifacts, dqn, sharding
 from fapl_jax.curves import CurveLog
 from fapl_jax.episode import batch_rollout
-from fapl_jax.errors import UserError
+from fapl_jax.errors import Stopped, UserError, signal_name
 from fapl_jax.policies import QFunction, greedy_policy
 from fapl_jax.spec import EpisodeSpec
 
 METRICS = ("loss", "success", "epsilon")
 
 
-class TrainingStopped(KeyboardInterrupt):
-    """Ctrl-C at a chunk boundary; ``str(exc)`` says what was kept."""
+class TrainingStopped(Stopped):
+    """Ctrl-C or SIGTERM at a chunk boundary; ``str(exc)`` says what was kept, ``signum``
+    which signal it was."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,22 +80,30 @@ def _sha(tree: Any) -> str:
 
 @contextlib.contextmanager
 def _sigint_flag():
-    """Yield ``stop()``: True once Ctrl-C was pressed; a second Ctrl-C interrupts at once."""
-    pressed = []
+    """Yield ``stop()``: the signal number once Ctrl-C (SIGINT) or SIGTERM arrived, else 0.
+    A second signal interrupts at once."""
+    pressed: list[int] = []
     if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
+        yield lambda: 0
         return
 
     def handler(signum, frame):
-        pressed.append(True)
-        print("\nCtrl-C: stopping after this chunk (press again to stop now)", file=sys.stderr)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        pressed.append(signum)
+        print(f"\n{signal_name(signum)}: stopping after this chunk (again to stop now)",
+              file=sys.stderr)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _raise_stopped)
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield lambda: bool(pressed)
+        yield lambda: pressed[0] if pressed else 0
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _raise_stopped(signum, frame):
+    raise Stopped("", signum)
 
 
 def _validator(spec: EpisodeSpec, qf: QFunction, validation: dict | None):
@@ -219,19 +228,20 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
                 if on_chunk is not None:
                     on_chunk(done)
                 if stop() and not last:
-                    raise TrainingStopped(save("stopped by Ctrl-C"))
+                    raise TrainingStopped(save(f"stopped by {signal_name(stop())}"), stop())
                 if since_ckpt >= driver.checkpoint_every and not last:
                     save("checkpoint")
                     since_ckpt = 0
         except TrainingStopped:
             raise
-        except KeyboardInterrupt:
-            raise TrainingStopped(save("interrupted")) from None
+        except KeyboardInterrupt as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)
+            raise TrainingStopped(save("interrupted"), signum) from None
     path.unlink(missing_ok=True)
     with contextlib.suppress(OSError):
         path.parent.rmdir()  # only when empty: another head's state may still be there
     print(f"{name}: {total} updates in {time.time() - started:.1f} s; curves in "
-          f"{log.csv_path} and {log.png_path}")
+          f"{artifacts.public_path(log.csv_path)} and {artifacts.public_path(log.png_path)}")
     return state.params, hist
 
 
@@ -246,7 +256,10 @@ def _compile(spec, qf, cfg, size: int, state, samples, name: str):
 
 def _load_state(path: Path, task: str, state, hist: dict, finger: dict):
     """(state, history, curve rows, elapsed s) from a training-state checkpoint; checked."""
-    payload, manifest = artifacts.load_checkpoint(path, {"state": state, "history": hist}, task)
+    again = ("rerun the same command without --resume to train this head from the start "
+             "(pi0 and finished heads are kept)")
+    payload, manifest = artifacts.load_checkpoint(path, {"state": state, "history": hist}, task,
+                                                  hint=again)
     if manifest.get("role") != "train_state" or manifest.get("fingerprint") != finger:
         theirs = manifest.get("fingerprint") or {}
         diff = sorted(k for k in finger if theirs.get(k) != finger[k])

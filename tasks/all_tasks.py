@@ -23,30 +23,50 @@ TASK_ORDER = ("classification", "reorientation", "localization")
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="evaluate.py --task all",
-                                description=__doc__.strip().splitlines()[0])
+    from fapl_jax.cli_checks import OneLineParser
+
+    p = OneLineParser(prog="evaluate.py --task all", description=__doc__.strip().splitlines()[0])
     p.add_argument("--task", required=True, choices=["all"])
     p.add_argument("--seed", type=int, default=0,
                    help="PRNG seed of RE/LPRE and the bootstrap, as each task's --seed "
                         "(default: %(default)s)")
     p.add_argument("--out", default="runs/all", help="one folder per task with results.json "
                                                      "and evaluate.log (default: %(default)s)")
+    p.add_argument("--force", action="store_true",
+                   help="allow --out inside the shipped data/ folder")
     return p.parse_args(argv)
 
 
-def _run_task(name: str, seed: int, out: Path) -> tuple[dict, float]:
-    """``evaluate.py --task name`` in this process; its output to out/name/evaluate.log."""
+def _task_argv(name: str, args: argparse.Namespace, out: Path) -> list[str]:
+    """The argv of ``evaluate.py --task name`` that --task all runs."""
+    return ["--task", name, "--seed", str(args.seed), "--out", str(out / name)] + \
+        (["--force"] if args.force else [])
+
+
+def check_all(args: argparse.Namespace, out: Path) -> None:
+    """--out, then every task's command exactly as it will run: all checks pass before any
+    task runs or anything is written (one-line UserError otherwise)."""
+    from fapl_jax import cli_checks
+    from tasks import check_command
+
+    cli_checks.seed("--seed", args.seed)
+    cli_checks.output_dir("--out", out, args.force)
+    for name in TASK_ORDER:
+        check_command("evaluate", _task_argv(name, args, out))
+
+
+def _run_task(name: str, argv: list[str], out: Path) -> tuple[dict, float]:
+    """``evaluate.py`` with ``argv`` in this process; its output to out/name/evaluate.log."""
+    from fapl_jax.artifacts import atomic_write_bytes
     from tasks import run_command
 
     folder = out / name
     log = io.StringIO()
     started = time.perf_counter()
     with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-        code = run_command("evaluate", f"evaluate {name}", "seed",
-                           ["--task", name, "--seed", str(seed), "--out", str(folder)])
+        code = run_command("evaluate", f"evaluate {name}", "seed", argv)
     seconds = time.perf_counter() - started
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "evaluate.log").write_text(log.getvalue())
+    atomic_write_bytes(folder / "evaluate.log", log.getvalue().encode())
     if code != 0:
         last = log.getvalue().strip().splitlines()[-1:] or [""]
         raise UserError(f"--task all: evaluating {name} failed ({last[0]}); see "
@@ -102,18 +122,35 @@ def summary_lines(results: dict[str, dict], seconds: dict[str, float]) -> list[s
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Check every task's command, then run them in order with a line of progress each."""
+    from tasks import _resource_of
+
     args = _parse(argv)
     out = Path(args.out)
     results, seconds = {}, {}
     started, cpu_started = time.perf_counter(), time.process_time()
     try:
-        for name in TASK_ORDER:
-            results[name], seconds[name] = _run_task(name, args.seed, out)
+        check_all(args, out)
+        for i, name in enumerate(TASK_ORDER, 1):
+            print(f"[{i}/{len(TASK_ORDER)}] {name}: evaluating (output in "
+                  f"{out / name / 'evaluate.log'}) ...", file=sys.stderr, flush=True)
+            results[name], seconds[name] = _run_task(name, _task_argv(name, args, out), out)
             print(f"{name}: {seconds[name]:.1f} s, full output in {out / name / 'evaluate.log'}",
                   flush=True)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted: the tasks finished above have their results.json; rerun to "
+              "redo the rest", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        what = _resource_of(exc)
+        if what is None:
+            raise
+        print(f"error: ran out of {what} while writing to --out {out}: free disk space "
+              "or pass --out on another disk", file=sys.stderr)
+        return 3
     print("\n".join(summary_lines(results, seconds)))
     print(f"all tables re-evaluated in {time.perf_counter() - started:.0f} s "
           f"({time.process_time() - cpu_started:.0f} CPU-s); results.json per task in {out}/")

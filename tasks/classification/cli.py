@@ -46,6 +46,50 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
                    help="test samples per jitted pass (bounds memory for 50,000 x 1000)")
 
 
+def _logits(args: argparse.Namespace, flag: str):
+    """(logits, labels) of ``--train-logits``/``--test-logits``, read once and checked (also
+    against T: see `check_classes`); None when the flag was not given."""
+    attr = flag.lstrip("-").replace("-", "_")
+    cache = vars(args).setdefault("_loaded_logits", {})
+    if getattr(args, attr, None) is None:
+        return None
+    if flag not in cache:
+        cache[flag] = data.load_logits_file(getattr(args, attr), flag)
+        check_classes(flag, getattr(args, attr), cache[flag][0].shape[1])
+    return cache[flag]
+
+
+def check_classes(flag: str, path, num_classes: int) -> None:
+    """Refuse logits with fewer classes than the T trials of an episode.
+
+    Decided (issue 19): refuse rather than define T = min(T, A). With A <= T every method
+    tries every label and passes every sample, tns and the paper's T = 5 comparison mean
+    nothing, and SP's top-T identity would silently change meaning.
+    """
+    if num_classes < task.MAX_TRIALS:
+        raise UserError(f"{flag} {path}: has {num_classes} classes, fewer than the "
+                        f"T = {task.MAX_TRIALS} trials of an episode (every method would pass "
+                        f"every sample); pass logits with at least {task.MAX_TRIALS} classes")
+
+
+def check_train_args(args: argparse.Namespace) -> None:
+    """The logits files (read, checked, kept for train) before any folder is made."""
+    if args.test_logits and not args.train_logits:
+        raise UserError("--test-logits needs --train-logits too (digits needs neither)")
+    train, test = _logits(args, "--train-logits"), _logits(args, "--test-logits")
+    if train is not None and test is not None and test[0].shape[1] != train[0].shape[1]:
+        raise UserError(f"--test-logits has {test[0].shape[1]} classes but "
+                        f"--train-logits has {train[0].shape[1]}: use files of one model")
+    if train is not None and int(round(args.val_fraction * len(train[1]))) >= len(train[1]):
+        raise UserError(f"--val-fraction {args.val_fraction} leaves no training samples of "
+                        f"the {len(train[1])} in --train-logits")
+
+
+def check_evaluate_args(args: argparse.Namespace) -> None:
+    """--test-logits read and checked (against T too) before any compute."""
+    _logits(args, "--test-logits")
+
+
 def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits) -> dict:
     """Train pi0 on the digits pi0 split, or reuse OUT/pi0.msgpack made with the same config."""
     path = out / "pi0.msgpack"
@@ -83,27 +127,24 @@ def _split_validation(logits: np.ndarray, labels: np.ndarray, fraction: float):
 def train(args: argparse.Namespace) -> None:
     started = time.time()
     out = Path(args.out)
+    check_train_args(args)  # read once by the pre-compute checks; cached on args
+    pi0_sha = None
     if args.train_logits:
-        fa_logits, fa_labels = data.load_logits_file(args.train_logits, "--train-logits")
-        if args.test_logits:
-            test_logits, _ = data.load_logits_file(args.test_logits, "--test-logits")
-            if test_logits.shape[1] != fa_logits.shape[1]:
-                raise UserError(f"--test-logits has {test_logits.shape[1]} classes but "
-                                f"--train-logits has {fa_logits.shape[1]}: use files of one model")
+        fa_logits, fa_labels = _logits(args, "--train-logits")
         source = {"kind": "logits", "train_logits": str(args.train_logits)}
     else:
-        if args.test_logits:
-            raise UserError("--test-logits needs --train-logits too (digits needs neither)")
         splits = data.load_digits_splits()
         params0 = _digits_pi0(out, args.seed, pi0.Pi0Config(epochs=args.pi0_epochs),
                               args.retrain_pi0, splits)
+        pi0_sha = artifacts.file_sha256(out / "pi0.msgpack")  # under the run's lock
         fa_logits, fa_labels = pi0.pi0_logits(params0, splits["fa"][0]), splits["fa"][1]
         source = {"kind": "digits"}
     num_actions = fa_logits.shape[1]
     (fit_logits, fit_labels), val = _split_validation(fa_logits, fa_labels, args.val_fraction)
     base = task.dqn_config(num_actions)
-    cfg = dataclasses.replace(base, num_updates=args.num_updates or base.num_updates,
-                              learning_rate=args.lr or base.learning_rate)
+    cfg = dataclasses.replace(
+        base, num_updates=base.num_updates if args.num_updates is None else args.num_updates,
+        learning_rate=base.learning_rate if args.lr is None else args.lr)
     spec, qf = task.episode_spec(num_actions), task.fmp2(num_actions)
     samples = task.make_samples(fit_logits, fit_labels)
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
@@ -122,15 +163,16 @@ def train(args: argparse.Namespace) -> None:
                    "final_collect_success": hist["success"][:, -tail:].mean(1).tolist()}
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, role="fmp2", num_seeds=args.seeds,
-        num_actions=num_actions, source=source, val_fraction=args.val_fraction, **train_stats)
+        num_actions=num_actions, source=source, val_fraction=args.val_fraction,
+        **({"pi0_sha256": pi0_sha} if pi0_sha else {}), **train_stats)
     files = {"fmp2.msgpack": artifacts.save_checkpoint(out / "fmp2.msgpack", params, manifest)}
     if source["kind"] == "digits":
         files["pi0.msgpack"] = artifacts.file_sha256(out / "pi0.msgpack")
     for name in ("curves.csv", "curves.png"):
         files[name] = artifacts.file_sha256(out / name)
     artifacts.atomic_write_json(out / "manifest.json", manifest | {"files": files})
-    print(f"wrote {out}/fmp2.msgpack, curves.csv, curves.png and manifest.json in "
-          f"{time.time() - started:.1f} s")
+    print(f"wrote {artifacts.public_path(out)}/fmp2.msgpack, curves.csv, curves.png and "
+          f"manifest.json in {time.time() - started:.1f} s")
 
 
 def _load_run(ckpt: Path, test_logits_path: str | None):
@@ -141,12 +183,13 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
         kind = manifest["source"]["kind"]
     except (ValueError, KeyError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
-                        f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
+                        f"rebuild with `{artifacts.rebuild_command(TASK, ckpt)}`")
     if kind == "logits":
         if not test_logits_path:
             raise UserError(f"--checkpoints {ckpt} was trained from logits files: "
                             "pass --test-logits FILE.npz")
         logits, labels = data.load_logits_file(test_logits_path, "--test-logits")
+        check_classes("--test-logits", test_logits_path, logits.shape[1])
         split = str(test_logits_path)
     else:
         if test_logits_path:
@@ -165,7 +208,9 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
     shapes = jax.eval_shape(jax.vmap(lambda k: qf.init(k, obs0)),
                             jax.random.split(jax.random.PRNGKey(0), num_seeds))
     template = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
-    params, _ = artifacts.load_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
+    params, head = artifacts.load_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
+    if kind != "logits":
+        artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / "fmp2.msgpack", TASK)
     return (logits, labels), params, manifest, split
 
 

@@ -212,6 +212,7 @@ def train(args: argparse.Namespace) -> None:
     params0, pi0_manifest = pretrain.train_or_load_pi0(out, args.seed, args.data_seed, splits,
                                                        dcfg, ncfg, bcfg, args.retrain_pi0,
                                                        source=source)
+    pi0_sha = artifacts.file_sha256(out / "pi0.msgpack")  # under the run's lock
     t0 = time.time()
     samples = _fa_samples(params0, ncfg, splits["fa"])
     cache_s = time.time() - t0
@@ -230,7 +231,7 @@ def train(args: argparse.Namespace) -> None:
                                                  args.chunk_updates)
             manifest = artifacts.make_manifest(
                 TASK, args.seed, dataclasses.asdict(cfg), started, role=method, k=k,
-                num_seeds=args.seeds, train_seconds=round(seconds, 1),
+                num_seeds=args.seeds, train_seconds=round(seconds, 1), pi0_sha256=pi0_sha,
                 fa_samples=int(len(splits["fa"]["poses"])), **stats)
             sha = artifacts.save_checkpoint(_fa_checkpoint(out, k, method), params, manifest)
             heads[f"k{k}/{method}"] = {"file": _fa_checkpoint(out, k, method).name,
@@ -253,7 +254,7 @@ def train(args: argparse.Namespace) -> None:
     if dsom_record is None:
         data.save_splits(out / TEST_DATA, {n: splits[n] for n in data.SEQUENCES})
     artifacts.atomic_write_json(run_path, run_manifest)
-    print(f"wrote {out}/manifest.json in {time.time() - started:.0f} s")
+    print(f"wrote {artifacts.public_path(out)}/manifest.json in {time.time() - started:.0f} s")
 
 
 def _training_data(args, dcfg: data.DataConfig) -> tuple[dict, dict | None]:
@@ -289,7 +290,7 @@ def _split_head(name: str) -> tuple[int, str]:
 def load_run(ckpt: Path) -> dict:
     """The run manifest of a checkpoint folder, checked; one-line errors."""
     mpath = ckpt / "manifest.json"
-    rebuild = f"run `python train.py --task {TASK} --out {ckpt}` first"
+    rebuild = f"run `{artifacts.rebuild_command(TASK, ckpt)}` first"
     if not mpath.is_file():
         raise UserError(f"--checkpoints {ckpt}: no manifest.json; {rebuild}")
     try:
@@ -309,7 +310,9 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     qf = task.fa_qfunction(method, size, channels)
     template = jax.vmap(lambda key: qf.init(key, obs0))(
         jax.random.split(jax.random.PRNGKey(0), num_seeds))
-    params, _ = artifacts.load_checkpoint(_fa_checkpoint(ckpt, k, method), template, TASK)
+    path = _fa_checkpoint(ckpt, k, method)
+    params, head = artifacts.load_checkpoint(path, template, TASK)
+    artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
     return qf, params
 
 

@@ -138,6 +138,7 @@ def train(args: argparse.Namespace) -> None:
     c_ref = task.reference_cost(table["passed"], table["cost"])
     params0, pi0_man = _pi0(out, args, geo, table, c_ref,
                             lambda p: learning.engine_samples(p, geo, test))
+    pi0_sha = artifacts.file_sha256(out / "pi0.msgpack")  # under the run's lock
     samples = learning.engine_samples(params0, geo, table)
     spec = task.episode_spec(c_ref)
     bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
@@ -164,10 +165,11 @@ def train(args: argparse.Namespace) -> None:
                        "final_collect_success":
                            np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
         man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
-                                      role=name, num_seeds=args.seeds, **stats[name])
+                                      role=name, num_seeds=args.seeds, pi0_sha256=pi0_sha,
+                                      **stats[name])
         files[f"{name}.msgpack"] = artifacts.save_checkpoint(out / f"{name}.msgpack", params, man)
         print(f"{name}: {stats[name]['wall_time_s']} s")
-    files["pi0.msgpack"] = artifacts.file_sha256(out / "pi0.msgpack")
+    files["pi0.msgpack"] = pi0_sha
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
         num_train=int(len(table["index"])), tables=str(args.tables),
@@ -175,7 +177,7 @@ def train(args: argparse.Namespace) -> None:
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
         sp_sim={"bandwidth": bandwidth, "train_sweep": sweep}, dqn=stats, files=files)
     artifacts.atomic_write_json(out / "manifest.json", manifest)
-    print(f"wrote {out} in {time.time() - started:.1f} s")
+    print(f"wrote {artifacts.public_path(out)} in {time.time() - started:.1f} s")
 
 
 def oracle_policy() -> Policy:
@@ -191,7 +193,7 @@ def _load_run(ckpt: Path, tables: str):
         c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
     except (ValueError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
-                        f"rebuild with `python train.py --task {TASK} --out {ckpt}`")
+                        f"rebuild with `{artifacts.rebuild_command(TASK, ckpt)}`")
     test, tmanifest = learning.load_tables(tables, "test")
     geo = learning.load_geometry(tmanifest)
     params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo), TASK)
@@ -201,7 +203,8 @@ def _load_run(ckpt: Path, tables: str):
     fa = {}
     for name, make in QFS.items():
         template = jax.vmap(lambda k, make=make: make().init(k, obs0))(keys)
-        fa[name], _ = artifacts.load_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
+        fa[name], head = artifacts.load_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
+        artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / f"{name}.msgpack", TASK)
     return test, samples, fa, manifest, c_ref
 
 
