@@ -24,6 +24,37 @@ from tests.conftest import ROOT
 DATA = ROOT / "data"
 T, E = [str(ROOT / "train.py")], [str(ROOT / "evaluate.py")]
 GEN = ["-m", "tasks.reorientation.generate"]
+PLUGIN = "hostile_plugin"  # a task module written into each case's folder (see _setup)
+PLUGIN_SOURCE = '''"""A task whose train() fails the way --mode says, for tests/test_bad_inputs.py."""
+import time
+from pathlib import Path
+
+def add_train_args(p):
+    p.add_argument("--out", default="runs/plugin")
+    p.add_argument("--mode", default="ok")
+
+def add_evaluate_args(p):
+    p.add_argument("--out", default="runs/plugin/eval")
+    p.add_argument("--checkpoints", default="runs/plugin")
+
+def train(args):
+    out = Path(args.out)
+    if args.mode == "raise":
+        raise RuntimeError("the plugin's own bug")
+    if args.mode == "host-memory":
+        import numpy as np
+        np.ones(2**50, np.uint8)
+    if args.mode == "xla-memory":
+        import jax.numpy as jnp
+        jnp.ones(2**42, jnp.uint8).block_until_ready()
+    if args.mode == "sleep":
+        print("sleeping", flush=True)
+        time.sleep(120)
+    (out / "result.txt").write_text("done\\n")
+
+def evaluate(args):
+    pass
+'''
 
 
 def _setup(tmp: Path) -> None:
@@ -38,6 +69,32 @@ def _setup(tmp: Path) -> None:
     manifest["splits"]["test"].update(sha256="0" * 64, num_samples=16)
     (tables / "manifest.json").write_text(json.dumps(manifest))
     (tables / "test.npz").write_bytes(b"16 samples of another generation")
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    np.savez(tmp / "few.npz", logits=rng.normal(size=(20, 3)).astype(np.float32),
+             labels=rng.integers(0, 3, 20))
+    (tmp / "garbage.npz").write_bytes(b"not an npz")
+    (tmp / f"{PLUGIN}.py").write_text(PLUGIN_SOURCE)
+    (tmp / "broken_plugin.py").write_text("raise ImportError('needs a library it lacks')\n")
+    _mixed_run(tmp / "done", tmp / "mixed")
+
+
+def _mixed_run(done: Path, mixed: Path) -> None:
+    """A copy of the run in ``done`` whose FMP-2 records another pi0 than its pi0.msgpack, with
+    every file hash in the manifest consistent: what two concurrent runs used to leave."""
+    from flax import serialization
+
+    from fapl_jax import artifacts
+
+    shutil.copytree(done, mixed)
+    blob = serialization.msgpack_restore((mixed / "fmp2.msgpack").read_bytes())
+    head = json.loads(blob["manifest"])
+    blob["manifest"] = json.dumps(head | {"pi0_sha256": "f" * 64})
+    (mixed / "fmp2.msgpack").write_bytes(serialization.msgpack_serialize(blob))
+    run = json.loads((mixed / "manifest.json").read_text())
+    run["files"]["fmp2.msgpack"] = artifacts.file_sha256(mixed / "fmp2.msgpack")
+    (mixed / "manifest.json").write_text(json.dumps(run))
 
 
 # (id, argv with {tmp} for the case's folder, words the one-line message must contain)
@@ -135,6 +192,72 @@ CASES = [
     ("gen-out-is-file", GEN + ["--split", "test", "--out", "{tmp}/afile"], ["--out", "afile"]),
     ("gen-missing-objects", GEN + ["--split", "test", "--objects", "{tmp}/meshes"],
      ["--objects", "meshes", "missing"]),
+    # numeric ranges, before any compute (issue 19)
+    ("cls-train-lr-zero", T + ["--task", "classification", "--lr", "0", "--out", "{tmp}/o"],
+     ["--lr 0.0", "> 0"]),
+    ("cls-train-lr-nan", T + ["--task", "classification", "--lr", "nan", "--out", "{tmp}/o"],
+     ["--lr nan", "finite"]),
+    ("loc-train-lr-negative", T + ["--task", "localization", "--lr", "-1", "--out", "{tmp}/o"],
+     ["--lr -1.0", "> 0"]),
+    ("cls-train-seed-2-64", T + ["--task", "classification", "--seed", str(2**64),
+                                 "--out", "{tmp}/o"], [f"--seed {2**64}", "32 bits"]),
+    ("cls-eval-seed-negative", E + ["--task", "classification", "--seed", "-1",
+                                    "--out", "{tmp}/o"], ["--seed -1", "0.."]),
+    ("loc-train-data-seed-2-32", T + ["--task", "localization", "--data-seed", str(2**32),
+                                      "--out", "{tmp}/o"], [f"--data-seed {2**32}"]),
+    ("cls-train-val-fraction-1", T + ["--task", "classification", "--val-fraction", "1",
+                                      "--out", "{tmp}/o"], ["--val-fraction 1.0", "[0, 1)"]),
+    ("cls-train-zero-pi0-epochs", T + ["--task", "classification", "--pi0-epochs", "0",
+                                       "--out", "{tmp}/o"], ["--pi0-epochs 0", ">= 1"]),
+    ("empty-task", T + ["--task", "", "--out", "{tmp}/o"], ["--task is empty", "classification"]),
+    # sizes that cannot fit: the estimate and the flag to lower
+    ("cls-train-num-updates-1e12", T + ["--task", "classification", "--num-updates",
+                                        str(10**12), "--out", "{tmp}/o"],
+     ["--num-updates 1000000000000", "GiB", "history", "lower --seeds or --num-updates"]),
+    ("reo-train-seeds-1e7", T + ["--task", "reorientation", "--seeds", str(10**7),
+                                 "--out", "{tmp}/o"], ["--seeds 10000000", "replay buffers",
+                                                       "lower --seeds"]),
+    ("cls-eval-eval-seeds-1e9", E + ["--task", "classification", "--eval-seeds", str(10**9),
+                                     "--out", "{tmp}/o"], ["--eval-seeds 1000000000", "GiB",
+                                                           "lower --eval-seeds"]),
+    # logits: fewer classes than T are refused; a bad file leaves no staging folder
+    ("cls-train-logits-fewer-classes-than-T", T + ["--task", "classification", "--train-logits",
+                                                   "{tmp}/few.npz", "--out", "{tmp}/o"],
+     ["--train-logits", "few.npz", "3 classes", "T = 5"]),
+    ("cls-eval-logits-fewer-classes-than-T", E + ["--task", "classification", "--test-logits",
+                                                  "{tmp}/few.npz", "--out", "{tmp}/o"],
+     ["--test-logits", "few.npz", "3 classes", "T = 5"]),
+    ("cls-train-garbage-logits-no-partial", T + ["--task", "classification", "--train-logits",
+                                                 "{tmp}/garbage.npz", "--out", "{tmp}/o"],
+     ["--train-logits", "garbage.npz", "not a readable .npz"]),
+    # heads record the pi0 they were trained against; a mixed folder is refused
+    ("cls-eval-mixed-pi0", E + ["--task", "classification", "--checkpoints", "{tmp}/mixed",
+                                "--out", "{tmp}/o"],
+     ["fmp2.msgpack was trained against another pi0", "mixes two runs", "--force"]),
+    # the hint of a damaged checkpoint is a command that is accepted (--force: a complete run)
+    ("cls-eval-damaged-checkpoint-hint", E + ["--task", "classification", "--checkpoints",
+                                              "{tmp}/done_damaged", "--out", "{tmp}/o"],
+     ["does not match the sha256", "python train.py --task classification --out",
+      "done_damaged --force`"]),
+    # evaluate.py --task all checks every path before it writes
+    ("all-out-shipped", E + ["--task", "all", "--out", str(DATA / "all_results")],
+     ["--out", "data/", "--force"]),
+    ("all-out-dev-full", E + ["--task", "all", "--out", "/dev/full"], ["--out /dev/full", "file"]),
+    ("all-out-is-file", E + ["--task", "all", "--out", "{tmp}/afile"], ["--out", "afile"]),
+    ("all-bad-seed", E + ["--task", "all", "--seed", "x"], ["--seed", "invalid int"]),
+    # plugin tasks: one line naming the task and the stage (exit 1), traceback in a log
+    ("plugin-import-fails", T + ["--task", "broken_plugin", "--out", "{tmp}/o"],
+     ["task broken_plugin failed while importing: ImportError: needs a library it lacks",
+      "traceback in"], 1),
+    ("plugin-train-raises", T + ["--task", PLUGIN, "--mode", "raise", "--out", "{tmp}/o"],
+     [f"task {PLUGIN} failed while training: RuntimeError: the plugin's own bug",
+      "traceback in", "--debug"], 1),
+    # resource faults at run time: what ran out and the flag that sizes it (exit 3)
+    ("plugin-host-memory", T + ["--task", PLUGIN, "--mode", "host-memory", "--out", "{tmp}/o"],
+     ["ran out of host memory", "lower --seeds (now 3)",
+      "nothing was kept"], 3),
+    ("plugin-xla-memory", T + ["--task", PLUGIN, "--mode", "xla-memory", "--out", "{tmp}/o"],
+     ["ran out of accelerator/XLA memory", "RESOURCE_EXHAUSTED", "lower --seeds"], 3),
 ]
 
 
@@ -148,13 +271,23 @@ def _tree(folder: Path) -> dict:
     return out
 
 
+def _env(tmp: Path) -> dict:
+    """The cases' environment: the checkout and the case folder (plugin tasks) importable,
+    no bytecode written (the tree must stay as it was)."""
+    return dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{tmp}", JAX_PLATFORMS="cpu",
+                PYTHONDONTWRITEBYTECODE="1")
+
+
 def _run(case, root: Path) -> dict:
-    name, argv, _ = case
+    name, argv = case[:2]
     tmp = root / name
     tmp.mkdir()
     _setup(tmp)
+    if name == "cls-eval-damaged-checkpoint-hint":
+        shutil.copytree(tmp / "done", tmp / "done_damaged")
+        (tmp / "done_damaged" / "fmp2.msgpack").write_bytes(b"half-written")
     before = _tree(tmp)
-    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    env = _env(tmp)
     proc = subprocess.run([sys.executable, *[a.format(tmp=tmp) for a in argv]], cwd=tmp,
                           capture_output=True, text=True, timeout=300, env=env)
     return {"proc": proc, "unchanged": _tree(tmp) == before, "tmp": tmp}
@@ -189,12 +322,14 @@ def test_generator_defaults_stay_out_of_data():
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_exit_2_and_touches_nothing(case, results):
-    name, _, words = case
+    name, _, words = case[:3]
+    rc = case[3] if len(case) > 3 else 2
     r = results[name]
     proc = r["proc"]
     err = proc.stderr.strip()
-    assert proc.returncode == 2, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    assert proc.returncode == rc, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
     assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+    assert "Traceback" not in proc.stdout + proc.stderr
     assert proc.stdout == "", proc.stdout  # refused before any work was announced
     for w in words:
         assert w.format(tmp=r["tmp"]) in err, (w, err)
@@ -204,6 +339,72 @@ def test_bad_input_is_one_line_exit_2_and_touches_nothing(case, results):
 
 def test_shipped_data_untouched(results):
     assert results["_shipped_unchanged"]
+
+
+# ------------------------------------------------------- one writer per output folder
+
+HOLD = ("import sys, time\nfrom fapl_jax.run_lock import hold\n"
+        "with hold(sys.argv[1], '--out', sys.argv[2]):\n"
+        "    print('held', flush=True)\n    time.sleep(120)\n")
+
+
+def _holder(tmp: Path, out: Path) -> subprocess.Popen:
+    """A real process holding the lock of ``out``'s staging folder (as a running train.py)."""
+    from fapl_jax.artifacts import staging_dir
+
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(staging_dir(out)), str(out)],
+                            cwd=tmp, env=_env(tmp), stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_second_run_is_refused_naming_the_holder_then_a_stale_lock_is_taken_over(tmp_path):
+    _setup(tmp_path)
+    out = tmp_path / "done"  # a complete run being replaced (--force) by the holder
+    holder = _holder(tmp_path, out)
+    try:
+        before = _tree(tmp_path)
+        second = subprocess.run([sys.executable, *T, "--task", "classification", "--force", "--out", str(out)],
+                                cwd=tmp_path, env=_env(tmp_path), capture_output=True,
+                                text=True, timeout=120)
+        err = second.stderr.strip()
+        assert second.returncode == 2, err
+        assert len(err.splitlines()) == 1 and second.stdout == "", (err, second.stdout)
+        assert f"--out {out}: another run is writing it (pid {holder.pid}" in err, err
+        assert "started " in err and "wait for it" in err, err
+        assert _tree(tmp_path) == before  # the first run's folder and the old run untouched
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder was killed (kill -9 leaves its lock file): the next run takes it over
+    took = subprocess.run([sys.executable, *T, "--task", PLUGIN, "--force", "--out", str(out)], cwd=tmp_path,
+                          env=_env(tmp_path), capture_output=True, text=True, timeout=120)
+    assert took.returncode == 0, took.stderr
+    assert f"taking over the stale lock of pid {holder.pid}" in took.stderr, took.stderr
+    assert (out / "result.txt").read_text() == "done\n"
+    assert not (out / ".lock").exists() and not (tmp_path / ".done.partial").exists()
+
+
+def test_a_full_disk_is_one_line_exit_3_and_leaves_nothing_half_written(tmp_path):
+    """A real 16 KiB tmpfs (in a private mount namespace): pi0's checkpoint does not fit."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    cmd = [*T, "--task", "classification", "--pi0-epochs", "1", "--out", str(disk / "run")]
+    script = (f"mount -t tmpfs -o size=16k tmpfs {disk} || exit 99; {sys.executable} "
+              + " ".join(cmd) + f"; rc=$?; echo LISTING; ls -A {disk}; exit $rc")
+    probe = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount -t tmpfs tmpfs {disk}"],
+                           capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip("no private mount namespace here (unshare -rm) for a small tmpfs")
+    proc = subprocess.run(["unshare", "-rm", "sh", "-c", script], cwd=tmp_path,
+                          env=_env(tmp_path), capture_output=True, text=True, timeout=300)
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    last = err[-1]
+    assert last.startswith("error: ran out of disk space (ENOSPC writing "), last
+    assert f"--out {disk / 'run'}" in last and "nothing was kept" in last, last
+    assert proc.stdout.split("LISTING")[-1].split() == []  # no staging folder, no temp file
 
 
 # ----------------------------------------------------------------- the checks themselves
