@@ -34,8 +34,9 @@ def _files(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
-def _interrupt_once_training(cmd: list[str], cwd: Path, timeout: float = 400) -> tuple[int, str]:
-    """Start ``cmd``, send SIGINT once its DQN bar has moved, return (exit status, stderr)."""
+def _interrupt_once_training(cmd: list[str], cwd: Path, timeout: float = 400,
+                             sig: int = signal.SIGINT) -> tuple[int, str]:
+    """Start ``cmd``, send ``sig`` once its DQN bar has moved, return (exit status, stderr)."""
     proc = subprocess.Popen(cmd, cwd=cwd, env=_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     err = bytearray()
@@ -49,7 +50,7 @@ def _interrupt_once_training(cmd: list[str], cwd: Path, timeout: float = 400) ->
             proc.kill()
             pytest.fail(f"training never got going (rc {proc.poll()}): {err.decode()[-2000:]}")
         time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     try:
         rc = proc.wait(timeout=120)  # one chunk at most, then the checkpoint
     except subprocess.TimeoutExpired:
@@ -94,3 +95,20 @@ def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
     assert manifest["config"]["num_updates"] == 600
     assert _files(out)["fmp2.msgpack"] != before["fmp2.msgpack"]
     _valid_artifacts(out)
+
+
+def test_sigterm_stops_like_ctrl_c_with_exit_143_and_a_resume_hint(tmp_path):
+    """What `timeout` and schedulers send: the same stop at a chunk boundary, exit 143, one
+    line saying what was kept and the command that continues (--resume)."""
+    out = tmp_path / "run"
+    rc, err = _interrupt_once_training(_cmd(out, "--num-updates", "600"), tmp_path,
+                                       sig=signal.SIGTERM)
+    assert rc == 143, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("interrupted by SIGTERM: fmp2: stopped by SIGTERM; kept the "
+                           "training state at update "), last
+    assert f"{out} was not created" in last and "rerun the same command with --resume" in last
+    partial = tmp_path / ".run.partial"
+    _valid_artifacts(partial)
+    assert (partial / "resume" / "fmp2.msgpack").is_file() and not out.exists()
