@@ -37,10 +37,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _task_argv(name: str, args: argparse.Namespace, out: Path) -> list[str]:
+def _task_argv(name: str, seed: int, force: bool, out: Path) -> list[str]:
     """The argv of ``evaluate.py --task name`` that --task all runs."""
-    return ["--task", name, "--seed", str(args.seed), "--out", str(out / name)] + \
-        (["--force"] if args.force else [])
+    return ["--task", name, "--seed", str(seed), "--out", str(out / name)] + \
+        (["--force"] if force else [])
 
 
 def check_all(args: argparse.Namespace, out: Path) -> None:
@@ -52,11 +52,11 @@ def check_all(args: argparse.Namespace, out: Path) -> None:
     cli_checks.seed("--seed", args.seed)
     cli_checks.output_dir("--out", out, args.force)
     for name in TASK_ORDER:
-        check_command("evaluate", _task_argv(name, args, out))
+        check_command("evaluate", _task_argv(name, args.seed, args.force, out))
 
 
-def _run_task(name: str, argv: list[str], out: Path) -> tuple[dict, float]:
-    """``evaluate.py`` with ``argv`` in this process; its output to out/name/evaluate.log."""
+def _run_task(name: str, seed: int, out: Path, force: bool = False) -> tuple[dict, float]:
+    """``evaluate.py --task name`` in this process; its output to out/name/evaluate.log."""
     from fapl_jax.artifacts import atomic_write_bytes
     from tasks import run_command
 
@@ -64,7 +64,8 @@ def _run_task(name: str, argv: list[str], out: Path) -> tuple[dict, float]:
     log = io.StringIO()
     started = time.perf_counter()
     with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-        code = run_command("evaluate", f"evaluate {name}", "seed", argv)
+        code = run_command("evaluate", f"evaluate {name}", "seed",
+                           _task_argv(name, seed, force, out))
     seconds = time.perf_counter() - started
     atomic_write_bytes(folder / "evaluate.log", log.getvalue().encode())
     if code != 0:
@@ -134,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         for i, name in enumerate(TASK_ORDER, 1):
             print(f"[{i}/{len(TASK_ORDER)}] {name}: evaluating (output in "
                   f"{out / name / 'evaluate.log'}) ...", file=sys.stderr, flush=True)
-            results[name], seconds[name] = _run_task(name, _task_argv(name, args, out), out)
+            results[name], seconds[name] = _run_task(name, args.seed, out, args.force)
             print(f"{name}: {seconds[name]:.1f} s, full output in {out / name / 'evaluate.log'}",
                   flush=True)
     except UserError as exc:
