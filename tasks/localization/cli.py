@@ -22,6 +22,7 @@ from fapl_jax.errors import UserError
 from fapl_jax import progress
 from fapl_jax.curves import CurveLog
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
+from tasks.localization.heads import fa_checkpoint as _fa_checkpoint, load_head  # noqa: F401 (cli.load_head)
 
 TASK = "localization"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
@@ -162,10 +163,6 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
 
 # --------------------------------------------------------------------------------- train
 
-def _fa_checkpoint(out: Path, k: int, method: str) -> Path:
-    return out / f"fa_k{k}_{method}.msgpack"
-
-
 def _fa_samples(params0: dict, ncfg: pi0.NetConfig, split: dict) -> dict:
     feats, logits = pi0.features_and_logits(params0, ncfg, split)
     return task.make_samples(feats, logits, split["poses"])
@@ -302,18 +299,6 @@ def load_run(ckpt: Path) -> dict:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is not a {TASK} run manifest "
                         f"({exc}); {rebuild}")
     return manifest
-
-
-def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: dict,
-              num_seeds: int):
-    """FA params [S, ...] of one head from its checkpoint (shape-checked)."""
-    qf = task.fa_qfunction(method, size, channels)
-    template = jax.vmap(lambda key: qf.init(key, obs0))(
-        jax.random.split(jax.random.PRNGKey(0), num_seeds))
-    path = _fa_checkpoint(ckpt, k, method)
-    params, head = artifacts.load_checkpoint(path, template, TASK)
-    artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
-    return qf, params
 
 
 def eval_splits(args, manifest: dict, dcfg: data.DataConfig,

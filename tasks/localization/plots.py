@@ -14,6 +14,7 @@ from fapl_jax.episode import replay_memory, rollout
 from fapl_jax.errors import UserError
 from fapl_jax import policies
 from tasks.localization import task
+from tasks.localization.heads import load_head
 
 
 def _locate(case: int, splits: dict) -> tuple[str, int]:
@@ -52,8 +53,6 @@ RULED_OUT = "#8c8c8c"
 
 def _rows(case, k, splits, samples, ckpt, manifest, size, channels):
     """(sequence, index, sample, [(method, qf, params of training seed 0)])."""
-    from tasks.localization.cli import load_head
-
     seq, i = _locate(case, splits)
     sample = jax.tree_util.tree_map(lambda x: x[i], samples[seq])
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples[seq]["obs"])

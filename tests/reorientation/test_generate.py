@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,12 +146,12 @@ def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):
     assert ok.returncode == 0, ok.stderr[-2000:]
     rep = json.loads(ok.stdout)
     assert rep["plans_with_violations"] == 0 and rep["states_checked"] > 100
-    # fold the wrist in the middle of the first plan's first carry: verify must flag it
+    # drive the arm down through the table in the middle of the first plan's first carry: verify must flag it
     bad = dict(p)
     wp = p["waypoints"].copy()
     a, b = p["seg_offset"][0, 3], p["seg_offset"][0, 4]
     mid = np.concatenate([wp[a:a + 1], wp[a:a + 1], wp[a + 1:b]])
-    mid[1, 4] = np.deg2rad(155.0)
+    mid[1] = [0.0, -0.1, 2.2, 0.6, -np.pi / 2, 0.0]
     bad["waypoints"] = np.concatenate([wp[:a], mid, wp[b:]])
     shift = np.zeros_like(p["seg_offset"])
     shift[0, 4:] = 1                                   # one waypoint more in plan 0's segment 3 ...
@@ -159,7 +160,13 @@ def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):
     folder = tmp_path / "bad"
     folder.mkdir()
     (folder / "test.npz").write_bytes((final / "test.npz").read_bytes())
+    (folder / "manifest.json").write_bytes((final / "manifest.json").read_bytes())   # verify checks its geometry hashes
     save_plans(str(folder / "test.plans.npz"), bad)
     r = subprocess.run(cmd[:4] + [str(folder), "--split", "test"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 1, r.stderr[-2000:]
     assert json.loads(r.stdout)["plans_with_violations"] >= 1
+    ref = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "ur5"
+    if (ref / "wrist2.stl").is_file():                 # the same on the real UR5 meshes
+        r = subprocess.run(cmd[:4] + [str(folder), "--split", "test", "--meshes", str(ref)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 1 and json.loads(r.stdout)["plans_with_violations"] >= 1, r.stderr[-2000:]

@@ -28,6 +28,7 @@ import numpy as np
 from fapl_jax.errors import UserError
 
 from . import feasibility as fz
+from . import shards as _shards
 from . import robot as rb
 from . import workcell as wc
 from .grasps import MAX_APPROACH_UP, NUM_GRASPS, grasp_settings_hash
@@ -125,41 +126,10 @@ def run_config(a: argparse.Namespace, objects) -> dict:
     }
 
 
-# ------------------------------------------------------------------ workers
-_W: dict = {}
-
-
-def _init_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed, ticks=None) -> None:
-    """Per-process state. ``ticks``: a queue that gets one item per finished sample (the
-    parent's progress bar); pool workers leave Ctrl-C to the parent, which ends the pool."""
-    if ticks is not None:
-        import signal
-
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        _W["tick"] = lambda: ticks.put(1)
-    fz.GRASP_CACHE_DIR = cache_dir
-    _W.update(objects=get_objects(objects_dir), cfg=PlannerConfig(**cfg_kwargs), seed=seed, split=split,
-              planner_seed=planner_seed)
-
-
-def shard_path(out: str, k: int) -> str:
-    return os.path.join(out, f"shard-{k:05d}.npz")
-
-
-def write_shard(path: str, table: dict, plans: dict) -> None:
-    """A shard's plans, then its table (a table implies its plans)."""
-    save_plans(plans_path(path), plans)
-    save_table(path, table)
-
-
-def shard_samples(start: int, stop: int, on_sample=None) -> list:
-    """The pure job of samples ``start..stop-1`` in an initialised worker; ``on_sample(i)`` after each."""
-    samples = []
-    for i in range(start, stop):
-        samples.append(fz.run_sample(_W["seed"], i, _W["objects"], _W["cfg"], _W["planner_seed"], _W["split"]))
-        if on_sample is not None:
-            on_sample(i)
-    return samples
+# ------------------------------------------------------------------ workers (state and shard I/O in `shards`)
+_W = _shards.W
+_init_worker, shard_path, write_shard, shard_samples = (_shards.init_worker, _shards.shard_path,
+                                                        _shards.write_shard, _shards.shard_samples)
 
 
 def _run_shard(job: tuple[int, int, int, str]) -> tuple[int, int, float]:

@@ -24,7 +24,7 @@ import os
 import tempfile
 
 from . import feasibility as fz
-from . import generate as gen
+from . import shards
 from .tables import samples_to_plans, samples_to_table
 
 POLL_SECONDS = 0.5
@@ -58,10 +58,10 @@ def shard_task(init: tuple, job: tuple, counter) -> tuple[int, int, float, dict,
     """Ray task: the samples of one shard -> (shard, samples, cpu seconds, table, plans)."""
     if _STATE.get("init") != init:           # a worker process serves many shards: set up once
         objects_dir, cache, *rest = init
-        gen._init_worker(objects_dir, _node_cache(cache), *rest)
+        shards.init_worker(objects_dir, _node_cache(cache), *rest)
         _STATE["init"] = init
     k, start, stop, _ = job
-    samples = gen.shard_samples(start, stop, on_sample=lambda i: counter.add.remote(k, i))
+    samples = shards.shard_samples(start, stop, on_sample=lambda i: counter.add.remote(k, i))
     return (k, stop - start, float(sum(s.seconds for s in samples)), samples_to_table(samples),
             samples_to_plans(samples, fz.NUM_SEGMENTS))
 
@@ -157,7 +157,7 @@ def run_shards(a, jobs: list[tuple], init: tuple, bar, record, session: dict) ->
                 except ray.exceptions.RayError as err:
                     failures.append(_failure(ray, job, err, a.ray_max_retries))
                     continue
-                gen.write_shard(gen.shard_path(job[3], k), table, plans)
+                shards.write_shard(shards.shard_path(job[3], k), table, plans)
                 record((k, n, cpu))
                 finished += n
             counts = ray.get(counter.counts.remote())

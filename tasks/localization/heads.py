@@ -1,0 +1,30 @@
+"""The localization FA-head checkpoints: their file names and a shape-checked loader (used by
+the CLI and the case plots, so that neither imports the other)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+
+from fapl_jax import artifacts
+from tasks.localization import task
+
+TASK = "localization"
+
+
+def fa_checkpoint(out: Path, k: int, method: str) -> Path:
+    """``OUT/fa_k<k>_<method>.msgpack``."""
+    return out / f"fa_k{k}_{method}.msgpack"
+
+
+def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: dict,
+              num_seeds: int):
+    """FA params [S, ...] of one head from its checkpoint (shape-checked, pi0 hash checked)."""
+    qf = task.fa_qfunction(method, size, channels)
+    template = jax.vmap(lambda key: qf.init(key, obs0))(
+        jax.random.split(jax.random.PRNGKey(0), num_seeds))
+    path = fa_checkpoint(ckpt, k, method)
+    params, head = artifacts.load_checkpoint(path, template, TASK)
+    artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
+    return qf, params
