@@ -1,0 +1,228 @@
+"""A split's stored plans in MuJoCo: the input checks, the plan draw, workers, the report.
+
+`load_inputs` refuses plans made from other geometry (one-line `UserError`): the table and the
+plans file must match the sha256 in the tables' manifest, the object meshes built here must
+have the manifest's ``object_set_hash``, and the arm capsules of `robot` the manifest's
+``link_radii_m``. `execute_plans` runs plans over ``workers`` processes (each builds the MuJoCo
+model of an object once per `Settings`); outcomes do not depend on the worker count (each plan
+starts from a reset model). `summarize` builds the JSON report.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections import Counter
+
+import numpy as np
+
+from fapl_jax.errors import UserError
+
+from . import scene as sc
+from .run import REASONS, PlanInput
+
+OUTCOMES_SCHEMA = "fapl-jax/reorientation-physics/1"
+
+
+def sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_inputs(tables: str, split: str, objects_dir: str | None = None) -> dict:
+    """The table, plans, manifest and object models of a split, checked against each other."""
+    from ..selfassess import robot as rb
+    from ..selfassess.objects import get_objects, object_set_hash
+    from ..selfassess.tables import TableError, load_plans, load_split, plans_path
+    try:
+        table, manifest = load_split(split, tables)
+        path = os.path.join(tables, f"{split}.npz")
+        ppath = plans_path(path)
+        entry = manifest["splits"][split]
+        if not os.path.isfile(ppath):
+            raise UserError(f"{ppath}: no plans file beside the table; regenerate the tables")
+        psha = sha256(ppath)
+        if entry.get("plans_sha256") not in (None, psha):
+            raise UserError(f"{ppath}: sha256 does not match {tables}/manifest.json; the plans changed after "
+                            f"generation, regenerate the tables")
+        plans = load_plans(ppath, table)
+        objects = get_objects(objects_dir)
+    except TableError as e:
+        raise UserError(f"--tables {tables}: {e}") from None
+    except (FileNotFoundError, ValueError) as e:
+        raise UserError(f"--objects: {e}") from None
+    h = object_set_hash(objects)
+    if h != manifest.get("object_set_hash"):
+        raise UserError(f"--tables {tables}: the plans were made for other object meshes (object_set_hash "
+                        f"{str(manifest.get('object_set_hash'))[:12]}, these meshes {h[:12]}); pass the --objects "
+                        f"folder they were generated with, or regenerate the tables")
+    radii = manifest.get("parameters", {}).get("link_radii_m")
+    here = {n: float(r) for n, r in zip(rb.LINK_NAMES, rb.LINK_RADII)}
+    if radii is not None and {k: float(v) for k, v in radii.items()} != here:
+        raise UserError(f"--tables {tables}: the plans were made for another arm collision model (manifest "
+                        f"link_radii_m {sorted(radii)} != robot.py {sorted(here)}); regenerate the tables with this "
+                        f"checkout or check out the code they were made with")
+    return {"table": table, "plans": plans, "manifest": manifest, "objects": objects,
+            "sha256": {f"{split}.npz": entry["sha256"], f"{split}.plans.npz": psha}, "object_set_hash": h}
+
+
+def choose(n_plans: int, sample: int | None, seed: int) -> np.ndarray:
+    """Plan indices to execute, sorted: all, or ``sample`` drawn without replacement by ``seed``."""
+    if sample is None or sample >= n_plans:
+        return np.arange(n_plans)
+    return np.sort(np.random.default_rng(seed).choice(n_plans, sample, replace=False))
+
+
+def plan_input(inp: dict, p: int) -> tuple[int, PlanInput, dict]:
+    """(object id, `PlanInput`, identity) of plan ``p``."""
+    t, P = inp["table"], inp["plans"]
+    r = int(np.flatnonzero(t["index"] == P["plan_index"][p])[0])
+    j = int(P["plan_candidate"][p])
+    off = P["seg_offset"][p]
+    segs = [P["waypoints"][off[s]:off[s + 1]].astype(np.float64) for s in range(len(off) - 1)]
+    f = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    pi = PlanInput(f(t["initial_pose"][r]), f(t["candidate_pose"][r, j]), f(t["target_pose"][r]),
+                   f(P["grasp_pose"][p]), segs)
+    oid = int(t["object_id"][r])
+    return oid, pi, {"plan": int(p), "sample": int(t["index"][r]), "candidate": j, "object_id": oid}
+
+
+# ---------------------------------------------------------------- workers
+_W: dict = {}
+
+
+def _sim(obj, st: sc.Settings):
+    """The per-process `run.Sim` of an object under settings (decomposition cached per object)."""
+    from .decompose import convex_pieces
+    from .run import Sim
+    key = (obj.name, st)
+    if key not in _W:
+        pk = ("pieces", obj.name)
+        if pk not in _W:
+            _W[pk] = convex_pieces(obj.mesh)
+        _W[key] = Sim(obj.mesh, _W[pk], st)
+    return _W[key]
+
+
+def _job(args) -> dict:
+    obj, plan, ident, st = args
+    from .run import execute
+    out = execute(_sim(obj, st), plan)
+    return dict(ident, object=obj.name, **out)
+
+
+def execute_plans(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: int = 1) -> list[dict]:
+    """Outcomes (one dict per plan, in ``chosen`` order) of the chosen plans under settings ``st``."""
+    jobs = []
+    for p in chosen:
+        oid, pi, ident = plan_input(inp, int(p))
+        jobs.append((inp["objects"][oid], pi, ident, st))
+    # group by object so a worker builds few models; results are put back in order
+    order = sorted(range(len(jobs)), key=lambda k: (jobs[k][2]["object_id"], k))
+    if workers <= 1:
+        res = [_job(jobs[k]) for k in order]
+    else:
+        import multiprocessing as mp
+        with mp.get_context("spawn").Pool(workers) as pool:
+            res = pool.map(_job, [jobs[k] for k in order], chunksize=4)
+    out = [None] * len(jobs)
+    for k, r in zip(order, res):
+        out[k] = r
+    return out
+
+
+# ---------------------------------------------------------------- report
+def _quantiles(x: list) -> dict | None:
+    x = np.asarray([v for v in x if v is not None], float)
+    if not len(x):
+        return None
+    return {"n": int(len(x)), "mean": round(float(x.mean()), 5), "median": round(float(np.median(x)), 5),
+            "p90": round(float(np.quantile(x, 0.9)), 5), "max": round(float(x.max()), 5)}
+
+
+def grasp_closure(outcomes: list[dict]) -> dict:
+    """Finger closure vs the grasp model over every grasp closed: width error (measured - expected, m)
+    and each finger's contact offset from the expected contact point (m)."""
+    g = [x for o in outcomes for x in o["grasps"]]
+    werr = [x["width_measured_m"] - x["width_expected_m"] for x in g if x["width_expected_m"] is not None]
+    off = [x[k] for x in g for k in ("offset_left_m", "offset_right_m") if x[k] is not None]
+    no_contact = sum(1 for x in g for k in ("contacts_left", "contacts_right") if x[k] == 0)
+    return {"grasps_closed": len(g), "width_error_m": _quantiles(werr), "abs_width_error_m": _quantiles(np.abs(werr).tolist()),
+            "contact_offset_m": _quantiles(off), "fingers_without_contact": int(no_contact)}
+
+
+def summarize(outcomes: list[dict], object_names: list[str]) -> dict:
+    """The report: agreement K / N, reasons, per object, grasp closure, CPU."""
+    n = len(outcomes)
+    k = sum(o["success"] for o in outcomes)
+    reasons = Counter(o["reason"] for o in outcomes)
+    per = {}
+    for name in object_names:
+        os_ = [o for o in outcomes if o["object"] == name]
+        if os_:
+            c = Counter(o["reason"] for o in os_)
+            per[name] = {"plans": len(os_), "succeeded": int(c["success"]),
+                         "reasons": {r: int(c[r]) for r in REASONS if c[r]}}
+    contacts = Counter("-".join(sorted(o["event"]["bodies"])) for o in outcomes if o["reason"] == "unplanned_contact")
+    cpu = float(sum(o["cpu_seconds"] for o in outcomes))
+    return {"plans": n, "succeeded": int(k), "agreement": (k / n) if n else None,
+            "reasons": {r: int(reasons[r]) for r in REASONS},
+            "per_object": per, "unplanned_contact_pairs": dict(contacts.most_common()),
+            "grasp_closure": grasp_closure(outcomes),
+            "target_error_of_successes": {"pos_m": _quantiles([o.get("target_pos_m") for o in outcomes if o["success"]]),
+                                          "rot_deg": _quantiles([o.get("target_rot_deg") for o in outcomes if o["success"]])},
+            "sim_seconds_total": round(float(sum(o["sim_seconds"] for o in outcomes)), 1),
+            "cpu_seconds_total": round(cpu, 1), "executions_per_cpu_second": (round(n / cpu, 4) if cpu else None)}
+
+
+def outcome_arrays(inp: dict, chosen: np.ndarray, outcomes: list[dict]) -> dict[str, np.ndarray]:
+    """The shipped outcomes as arrays: ``plan_index``, ``plan_candidate`` [P] (sample, candidate),
+    ``executed``, ``success`` [P] bool, ``reason`` [P] int8 (index into `run.REASONS`; -1 not executed)."""
+    P = inp["plans"]
+    n = len(P["plan_index"])
+    executed = np.zeros(n, bool)
+    success = np.zeros(n, bool)
+    reason = np.full(n, -1, np.int8)
+    for p, o in zip(chosen, outcomes):
+        executed[p], success[p], reason[p] = True, o["success"], REASONS.index(o["reason"])
+    return {"plan_index": P["plan_index"].astype(np.int64), "plan_candidate": P["plan_candidate"].astype(np.int8),
+            "executed": executed, "success": success, "reason": reason}
+
+
+def atomic_write_bytes(path: str, data: bytes) -> None:
+    """Write ``data`` to a temp file beside ``path``, then ``os.replace``."""
+    import tempfile
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: str, obj: dict) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode())
+
+
+def write_outcomes(path: str, arrays: dict[str, np.ndarray]) -> None:
+    import io
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def now() -> float:
+    return time.time()
