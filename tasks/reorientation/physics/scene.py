@@ -61,9 +61,16 @@ class Settings:
     solref: tuple = (0.004, 1.0)     # contact time constant (s) and damping ratio (stiffer than MuJoCo's 0.02)
     solimp: tuple = (0.95, 0.99, 0.001)
     noslip_iterations: int = 5       # MuJoCo's no-slip pass (removes the soft-contact creep of a held object)
+    table_boxes: tuple | None = None  # ((lo xyz), (hi xyz)) boxes replacing `workcell.TABLE` (tests: a table edge)
+    extra_obstacles: tuple = ()       # ((lo xyz), (hi xyz)) boxes added to the obstacles (tests)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["table_boxes"] is None:
+            d.pop("table_boxes")
+        if not d["extra_obstacles"]:
+            d.pop("extra_obstacles")
+        return d
 
 
 def _dh_offset(i: int) -> np.ndarray:
@@ -149,10 +156,13 @@ def build_xml(pieces: list[np.ndarray] | None, mass: float = 0.1, inertia: np.nd
     """The MJCF text of the workcell with the arm, the gripper and (unless ``pieces`` is None) the
     object: convex pieces ``[V_k, 3]`` (object frame), its ``mass`` (kg) and ``inertia [3, 3]`` about the origin."""
     caps = link_capsules_local()
-    world = [_box_geom("table", (wc.TABLE[0] + wc.TABLE[1]) / 2, (wc.TABLE[1] - wc.TABLE[0]) / 2, TABLE, s,
-                       rgba="0.8 0.75 0.65 1")]
+    tables = [wc.TABLE] if s.table_boxes is None else [np.asarray(b, float) for b in s.table_boxes]
+    world = [_box_geom("table" if k == 0 else f"table{k}", (lo + hi) / 2, (hi - lo) / 2, TABLE, s,
+                       rgba="0.8 0.75 0.65 1") for k, (lo, hi) in enumerate(tables)]
     for name, (lo, hi) in wc.OBSTACLES.items():
         world.append(_box_geom(name, (lo + hi) / 2, (hi - lo) / 2, OBSTACLE, s, rgba="0.45 0.5 0.45 1"))
+    for k, (lo, hi) in enumerate(np.asarray(b, float) for b in s.extra_obstacles):
+        world.append(_box_geom(f"extra{k}", (lo + hi) / 2, (hi - lo) / 2, OBSTACLE, s, rgba="0.7 0.2 0.2 1"))
     base_geoms, _ = _capsule_geoms(0, caps, s)
     world.append(base_geoms)
     # the chain, innermost last
@@ -209,9 +219,9 @@ def geom_classes(model) -> np.ndarray:
     out = np.full(model.ngeom, ARM)
     for g in range(model.ngeom):
         n = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
-        if n == "table":
+        if n.startswith("table"):
             out[g] = TABLE
-        elif n in wc.OBSTACLES:
+        elif n in wc.OBSTACLES or n.startswith("extra"):
             out[g] = OBSTACLE
         elif n.startswith("finger"):
             out[g] = FINGER

@@ -1,0 +1,91 @@
+"""Physics as a self-assessment: "a plan exists and executes" labels from shipped outcomes.
+
+The outcomes folder (default ``data/reorientation/physics``) holds ``<split>.outcomes.npz``
+(written by ``python -m tasks.reorientation.execute --outcomes DIR``: per stored plan
+``plan_index``, ``plan_candidate``, ``executed``, ``success``, ``reason``) and ``manifest.json``,
+whose entry per split records the sha256 of the table and plans file the outcomes were computed
+on. NumPy only (no mujoco needed to use the labels).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import numpy as np
+
+from fapl_jax.errors import UserError
+
+PHYSICS = "data/reorientation/physics"
+PHYSICS_FAILED = 7          # table reason code of a kinematic pass that failed in MuJoCo
+
+
+def physics_labels(table: dict, outcomes: dict) -> np.ndarray:
+    """``passed [N, 25] bool``: the candidate's plan exists (``table["passed"]``) and succeeded in
+    MuJoCo. ``outcomes`` must cover every passing candidate of ``table`` with an executed plan."""
+    passed = np.asarray(table["passed"], bool)
+    r, c = np.nonzero(passed)
+    row = {int(i): k for k, i in enumerate(np.asarray(table["index"]))}
+    pi, pc = np.asarray(outcomes["plan_index"]), np.asarray(outcomes["plan_candidate"])
+    ex, ok = np.asarray(outcomes["executed"], bool), np.asarray(outcomes["success"], bool)
+    want = set(zip(np.asarray(table["index"])[r].tolist(), c.tolist()))
+    have = set(zip(pi.tolist(), pc.tolist()))
+    if want != have:
+        raise UserError(f"the physics outcomes cover {len(have)} plans, the table has {len(want)} passing "
+                        f"candidates (or not the same ones): rerun python -m tasks.reorientation.execute "
+                        f"--outcomes on these tables")
+    if not ex.all():
+        raise UserError(f"the physics outcomes executed {int(ex.sum())} of {len(ex)} plans; --labels physics needs "
+                        f"all of them: rerun python -m tasks.reorientation.execute --outcomes without --sample")
+    out = np.zeros_like(passed)
+    for s, j, good in zip(pi.tolist(), pc.tolist(), ok.tolist()):
+        out[row[s], j] = good
+    return out & passed
+
+
+def relabel(table: dict, labels: np.ndarray) -> dict:
+    """A copy of ``table`` with ``passed = labels``: cost inf and reason `PHYSICS_FAILED` where a
+    kinematic pass failed in physics (the table stays valid: cost finite / reason 0 exactly where passed)."""
+    out = dict(table)
+    lost = np.asarray(table["passed"], bool) & ~labels
+    out["passed"] = labels.astype(bool)
+    out["cost"] = np.where(lost, np.float32(np.inf), table["cost"]).astype(table["cost"].dtype)
+    out["reason"] = np.where(lost, PHYSICS_FAILED, table["reason"]).astype(table["reason"].dtype)
+    return out
+
+
+def _sha(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def load_outcomes(folder: str, split: str, tables: str) -> dict:
+    """The outcomes of ``split``, checked against the manifest and the tables folder's files."""
+    mpath = os.path.join(folder, "manifest.json")
+    path = os.path.join(folder, f"{split}.outcomes.npz")
+    fix = f"run python -m tasks.reorientation.execute --tables {tables} --split {split} --outcomes {folder}"
+    if not os.path.isfile(mpath) or not os.path.isfile(path):
+        raise UserError(f"--physics {folder}: no {split} outcomes (manifest.json + {split}.outcomes.npz); {fix}")
+    try:
+        with open(mpath) as f:
+            entry = json.load(f)["splits"][split]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{mpath}: no valid entry for split {split!r} ({type(e).__name__}); {fix}") from None
+    if _sha(path) != entry.get("sha256"):
+        raise UserError(f"{path}: sha256 does not match {mpath}; {fix}")
+    for name, want in (entry.get("tables_sha256") or {}).items():
+        have = os.path.join(tables, name)
+        if not os.path.isfile(have) or _sha(have) != want:
+            raise UserError(f"--physics {folder}: the {split} outcomes were computed on another {name} than "
+                            f"{tables} holds (sha256 {want[:12]}); {fix}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in ("plan_index", "plan_candidate", "executed", "success", "reason")}
+    except Exception as e:  # corrupted npz: many exception types
+        raise UserError(f"{path}: unreadable ({type(e).__name__}); {fix}") from None
+
+
+def apply_physics_labels(table: dict, tables: str, split: str, folder: str = PHYSICS) -> dict:
+    """``table`` relabelled with "plan exists and executes" from the outcomes in ``folder``."""
+    return relabel(table, physics_labels(table, load_outcomes(folder, split, tables)))
