@@ -268,7 +268,10 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
     t_cpu = time.process_time()
     st = sim.st
     sim.reset(plan.segments[0][0], plan.initial)
-    out = {"reason": None, "event": None, "grasps": [], "max_slip_m": 0.0, "max_slip_deg": 0.0}
+    out = {"reason": None, "event": None, "grasps": [], "max_slip_m": 0.0, "max_slip_deg": 0.0, "marks": []}
+
+    def mark(label):
+        out["marks"].append([label, round(float(sim.data.time), 3)])
     hold = {"ref": None}
 
     def monitor():
@@ -299,6 +302,8 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
         e = errors(plan.initial)
         out["initial_settle_m"], out["initial_settle_deg"] = round(e[0], 5), round(e[1], 3)
         for s, (kind, _) in enumerate(SEGMENTS):
+            if s in (3, 9):
+                mark(f"carry {1 if s == 3 else 2} starts")
             q, qd = segment_reference(plan.segments[s], kind, st)
             r = sim.track(q, qd, monitor)
             if r:
@@ -309,6 +314,7 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
                 if r:
                     return r
                 g = CLOSE_AFTER.index(s)
+                mark(f"grasp {g + 1} closed")
                 out["grasps"].append(_grasp_check(sim, plan.grasp_pose[g]))
                 hold["ref"] = np.linalg.inv(sim.pose(sim.flange)) @ sim.pose(sim.obj)
             if s in OPEN_AFTER:
@@ -316,6 +322,7 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
                 r = sim.fingers(-0.005, monitor)
                 if r:
                     return r
+                mark("released at the intermediate placement" if s == OPEN_AFTER[0] else "released at the target")
             if s == INTERMEDIATE_CHECK:
                 dp, da, dt = errors(plan.candidate)
                 out["intermediate_pos_m"], out["intermediate_rot_deg"], out["intermediate_tilt_deg"] = (
@@ -335,6 +342,7 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
         return "off_target" if (dp > TOL_POS or da > TOL_DEG) else "success"
 
     out["reason"] = run()
+    mark("end")
     out["success"] = out["reason"] == "success"
     out["sim_seconds"] = round(float(sim.data.time), 3)
     out["cpu_seconds"] = time.process_time() - t_cpu

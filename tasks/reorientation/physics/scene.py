@@ -152,9 +152,10 @@ def _object_xml(pieces: list[np.ndarray], mass: float, inertia: np.ndarray, s: S
 
 
 def build_xml(pieces: list[np.ndarray] | None, mass: float = 0.1, inertia: np.ndarray | None = None,
-              s: Settings = Settings()) -> str:
+              s: Settings = Settings(), ghost: bool = False) -> str:
     """The MJCF text of the workcell with the arm, the gripper and (unless ``pieces`` is None) the
-    object: convex pieces ``[V_k, 3]`` (object frame), its ``mass`` (kg) and ``inertia [3, 3]`` about the origin."""
+    object: convex pieces ``[V_k, 3]`` (object frame), its ``mass`` (kg) and ``inertia [3, 3]`` about the origin.
+    ``ghost``: also a translucent, contact-free copy of the object on a mocap body (to draw the target)."""
     caps = link_capsules_local()
     tables = [wc.TABLE] if s.table_boxes is None else [np.asarray(b, float) for b in s.table_boxes]
     world = [_box_geom("table" if k == 0 else f"table{k}", (lo + hi) / 2, (hi - lo) / 2, TABLE, s,
@@ -181,6 +182,10 @@ def build_xml(pieces: list[np.ndarray] | None, mass: float = 0.1, inertia: np.nd
                  f'<joint name="j{i}" type="hinge" pos="{_f(jpos)}" axis="{_f(jaxis)}" range="-3.14159265 3.14159265" '
                  f'armature="0.1" damping="1"/>{geoms}{extra}{inner}</body>')
     assets, obj = ("", "") if pieces is None else _object_xml(pieces, mass, inertia, s)
+    if ghost and pieces is not None:
+        obj += ('<body name="ghost" mocap="true">' + "".join(
+            f'<geom type="mesh" mesh="obj{k}" contype="0" conaffinity="0" rgba="0.1 0.75 0.2 0.35"/>'
+            for k in range(len(pieces))) + "</body>")
     acts = "".join(
         f'<position name="p{i}" joint="j{i}" kp="{s.kp:.6g}" forcelimited="true" forcerange="{-UR5_TORQUE[i-1]} {UR5_TORQUE[i-1]}" ctrllimited="false"/>'
         f'<velocity name="v{i}" joint="j{i}" kv="{s.kv:.6g}" forcelimited="true" forcerange="{-UR5_TORQUE[i-1]} {UR5_TORQUE[i-1]}" ctrllimited="false"/>'
@@ -191,7 +196,7 @@ def build_xml(pieces: list[np.ndarray] | None, mass: float = 0.1, inertia: np.nd
             f'<option timestep="{s.timestep}" integrator="implicitfast" cone="elliptic" impratio="10" '
             f'noslip_iterations="{s.noslip_iterations}"/>'
             f'<asset>{assets}</asset>'
-            f'<visual><global offwidth="640" offheight="480"/><quality shadowsize="2048"/></visual>'
+            f'<visual><global offwidth="640" offheight="480"/><map znear="0.01"/><quality shadowsize="2048"/></visual>'
             f'<worldbody><light pos="-0.4 0 2.5" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>{"".join(world)}{inner}{obj}</worldbody>'
             f'<equality><joint joint1="finger_right" joint2="finger_left" polycoef="0 1 0 0 0"/></equality>'
             f'<actuator>{acts}</actuator></mujoco>')
