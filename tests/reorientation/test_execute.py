@@ -193,6 +193,9 @@ def test_physics_labels():
     t2 = labels.relabel(table, lab)
     assert np.isinf(t2["cost"][0, 4]) and t2["reason"][0, 4] == labels.PHYSICS_FAILED
     assert np.array_equal(np.isfinite(t2["cost"]), t2["passed"]) and np.array_equal(t2["reason"] == 0, t2["passed"])
+    # executed column: sample 5 chose candidate 4 (kinematic pass, physical failure), 9 chose 0
+    assert labels.executed_rate(table, out, np.array([4, 0])) == 0.5
+    assert labels.executed_rate(table, out, np.array([3, -1])) == 0.5
     with pytest.raises(UserError, match="executed 2 of 3"):
         labels.physics_labels(table, dict(out, executed=np.array([True, True, False])))
     with pytest.raises(UserError, match="cover"):

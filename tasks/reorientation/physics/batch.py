@@ -24,6 +24,7 @@ from . import scene as sc
 from .run import REASONS, PlanInput
 
 OUTCOMES_SCHEMA = "fapl-jax/reorientation-physics/1"
+PALM_TIGHT = 0.001          # m: a planned palm-object clearance below this at a grasp is "tight"
 
 
 def sha256(path: str) -> str:
@@ -170,10 +171,15 @@ def summarize(outcomes: list[dict], object_names: list[str]) -> dict:
                          "reasons": {r: int(c[r]) for r in REASONS if c[r]}}
     contacts = Counter("-".join(sorted(o["event"]["bodies"])) for o in outcomes if o["reason"] == "unplanned_contact")
     cpu = float(sum(o["cpu_seconds"] for o in outcomes))
+    tight = [o for o in outcomes if min(o["planned_palm_clearance_m"]) < PALM_TIGHT]
     return {"plans": n, "succeeded": int(k), "agreement": (k / n) if n else None,
             "reasons": {r: int(reasons[r]) for r in REASONS},
             "per_object": per, "unplanned_contact_pairs": dict(contacts.most_common()),
             "grasp_closure": grasp_closure(outcomes),
+            "palm_clearance": {"threshold_m": PALM_TIGHT, "plans_below": len(tight),
+                               "succeeded_below": int(sum(o["success"] for o in tight)),
+                               "unplanned_contact_below": int(sum(o["reason"] == "unplanned_contact" for o in tight)),
+                               "unplanned_contact_total": int(reasons["unplanned_contact"])},
             "target_error_of_successes": {"pos_m": _quantiles([o.get("target_pos_m") for o in outcomes if o["success"]]),
                                           "rot_deg": _quantiles([o.get("target_rot_deg") for o in outcomes if o["success"]])},
             "sim_seconds_total": round(float(sum(o["sim_seconds"] for o in outcomes)), 1),

@@ -89,3 +89,17 @@ def load_outcomes(folder: str, split: str, tables: str) -> dict:
 def apply_physics_labels(table: dict, tables: str, split: str, folder: str = PHYSICS) -> dict:
     """``table`` relabelled with "plan exists and executes" from the outcomes in ``folder``."""
     return relabel(table, physics_labels(table, load_outcomes(folder, split, tables)))
+
+
+def executed_rate(table: dict, outcomes: dict, chosen: np.ndarray) -> float:
+    """Table III's *executed* column: the fraction of the table's samples whose passing choice
+    also succeeded in MuJoCo. ``chosen [N] int``: the candidate each sample's episode ended on
+    with a pass (-1 where the policy found no passing candidate within its trials)."""
+    chosen = np.asarray(chosen)
+    if chosen.shape != (len(table["index"]),):
+        raise ValueError(f"chosen is {list(chosen.shape)}, expected [{len(table['index'])}]")
+    lab = physics_labels(table, outcomes)
+    rows = np.flatnonzero(chosen >= 0)
+    if np.any(~np.asarray(table["passed"])[rows, chosen[rows]]):
+        raise ValueError("a chosen candidate did not pass the kinematic self-assessment")
+    return float(lab[rows, chosen[rows]].sum() / len(chosen))

@@ -263,10 +263,29 @@ def _grasp_check(sim: Sim, G: np.ndarray) -> dict:
     return out
 
 
+def planned_palm_clearance(sim: Sim, plan: PlanInput) -> list[float]:
+    """Kinematic palm-object distance (m, capped at 0.05) at the two planned grasp configurations
+    (end of segments 1 and 7, the object at its planned placement): how much room the grasp
+    model leaves the palm (its open-gripper check uses zero margin)."""
+    m, d, mj = sim.model, sim.data, sim.mj
+    palm = m.geom("palm").id
+    objg = np.flatnonzero(sim.cls == sc.OBJECT)
+    out = []
+    for s, W in ((1, plan.initial), (7, plan.candidate)):
+        d.qpos[:6] = plan.segments[s][-1]
+        quat = np.zeros(4)
+        mj.mju_mat2Quat(quat, np.ascontiguousarray(W[:3, :3]).ravel())
+        d.qpos[sim.jobj:sim.jobj + 3], d.qpos[sim.jobj + 3:sim.jobj + 7] = W[:3, 3], quat
+        mj.mj_kinematics(m, d)
+        out.append(round(float(min(mj.mj_geomDistance(m, d, palm, int(g), 0.05, None) for g in objg)), 6))
+    return out
+
+
 def execute(sim: Sim, plan: PlanInput) -> dict:
     """Run one plan; the outcome dict (``reason`` in `REASONS`, errors, events, timings)."""
     t_cpu = time.process_time()
     st = sim.st
+    clearance = planned_palm_clearance(sim, plan)
     sim.reset(plan.segments[0][0], plan.initial)
     out = {"reason": None, "event": None, "grasps": [], "max_slip_m": 0.0, "max_slip_deg": 0.0, "marks": []}
 
@@ -341,6 +360,7 @@ def execute(sim: Sim, plan: PlanInput) -> dict:
         out["target_pos_m"], out["target_rot_deg"], out["target_tilt_deg"] = round(dp, 5), round(da, 3), round(dt, 3)
         return "off_target" if (dp > TOL_POS or da > TOL_DEG) else "success"
 
+    out["planned_palm_clearance_m"] = clearance
     out["reason"] = run()
     mark("end")
     out["success"] = out["reason"] == "success"
