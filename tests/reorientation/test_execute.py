@@ -196,6 +196,10 @@ def test_physics_labels():
     # executed column: sample 5 chose candidate 4 (kinematic pass, physical failure), 9 chose 0
     assert labels.executed_rate(table, out, np.array([4, 0])) == 0.5
     assert labels.executed_rate(table, out, np.array([3, -1])) == 0.5
+    roll = {"passed": np.array([[True, True], [True, False]]), "trials": np.array([[2, 1], [1, 3]]),
+            "actions": np.array([[[3, 4, 1], [0, 2, 5]], [[3, 1, 2], [1, 2, 6]]])}
+    col = labels.executed_column(roll, table, out)
+    assert col["per_seed"] == [0.5, 0.5] and col["mean"] == 0.5
     with pytest.raises(UserError, match="executed 2 of 3"):
         labels.physics_labels(table, dict(out, executed=np.array([True, True, False])))
     with pytest.raises(UserError, match="cover"):

@@ -103,3 +103,16 @@ def executed_rate(table: dict, outcomes: dict, chosen: np.ndarray) -> float:
     if np.any(~np.asarray(table["passed"])[rows, chosen[rows]]):
         raise ValueError("a chosen candidate did not pass the kinematic self-assessment")
     return float(lab[rows, chosen[rows]].sum() / len(chosen))
+
+
+def executed_column(rollout: dict, table: dict, outcomes: dict) -> dict:
+    """The *executed* entry of one method from its `evaluation.run_methods` rollout
+    (``passed``, ``trials`` [S, N], ``actions`` [S, N, T]): per evaluation seed the fraction of
+    test samples whose passing choice (the last live action of a passed episode) succeeded in
+    MuJoCo, and their mean."""
+    passed = np.asarray(rollout["passed"], bool)
+    trials = np.asarray(rollout["trials"])
+    actions = np.asarray(rollout["actions"])
+    last = np.take_along_axis(actions, np.maximum(trials - 1, 0)[..., None], axis=-1)[..., 0]
+    per_seed = [executed_rate(table, outcomes, np.where(p, a, -1)) for p, a in zip(passed, last)]
+    return {"mean": float(np.mean(per_seed)), "per_seed": per_seed}
