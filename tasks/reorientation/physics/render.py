@@ -53,7 +53,10 @@ def _row(inp, p, st, title: str):
     times = np.array([t for t, _ in frames])
     marks = [["start", 0.0]] + [m for m in out["marks"] if m[0] != "end"]
     if not out["success"]:
-        marks.append([f"FAIL: {out['reason']}", out["sim_seconds"]])
+        ev = out.get("event") or {}
+        what = (f" ({ev['bodies'][0]} - {ev['bodies'][1]}, {ev['force_n']:.0f} N)" if "bodies" in ev else
+                f" ({100 * ev['slip_m']:.1f} cm / {ev['slip_deg']:.0f} deg)" if "slip_m" in ev else "")
+        marks.append([f"FAIL: {out['reason']}{what}", out["sim_seconds"]])
     else:
         marks.append(["end: at the target", out["sim_seconds"]])
     tiles = []
