@@ -28,10 +28,12 @@ TABLES = "data/reorientation/tables"
 def inp():
     try:
         return batch.load_inputs(TABLES, "test")
-    except UserError as e:       # robot.py changed before the shipped tables were regenerated
-        if "another arm collision model" in str(e):
-            pytest.skip(f"shipped tables predate robot.py: {e}")
-        raise
+    except UserError as e:
+        # tables older than the arm model: the physics behaviour is still tested on their plans
+        # (cube plans, far from the obstacles), executed by this checkout's arm
+        if "arm-model hash" not in str(e):
+            raise
+        return batch.load_inputs(TABLES, "test", allow_other_geometry=True)
 
 
 @pytest.fixture(scope="module")
@@ -164,18 +166,21 @@ def _copy_tables(tmp_path):
 
 
 @pytest.mark.parametrize("break_it, words", [
-    ("object_set_hash", "other object meshes"),
-    ("link_radii", "another arm collision model"),
+    ("object_set_hash", "object-set hash"),
+    ("arm_model", "arm-model hash"),
     ("table_sha", "sha256 does not match"),
     ("plans_sha", "sha256 does not match"),
 ])
 def test_plans_from_other_geometry_are_refused(tmp_path, capsys, break_it, words):
+    from tasks.reorientation.selfassess import robot as rb
     d = _copy_tables(tmp_path)
     man = json.loads((d / "manifest.json").read_text())
+    if break_it != "arm_model":      # today's tables may predate the arm model: make them match it
+        man["parameters"]["arm_model_sha256"] = rb.ARM_MODEL_SHA256
     if break_it == "object_set_hash":
         man["object_set_hash"] = "0" * 64
-    elif break_it == "link_radii":
-        man["parameters"]["link_radii_m"]["forearm"] = 0.07
+    elif break_it == "arm_model":
+        man["parameters"]["arm_model_sha256"] = "0" * 64
     elif break_it == "table_sha":
         man["splits"]["test"]["sha256"] = "0" * 64
     else:

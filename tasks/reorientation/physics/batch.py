@@ -1,9 +1,9 @@
 """A split's stored plans in MuJoCo: the input checks, the plan draw, workers, the report.
 
 `load_inputs` refuses plans made from other geometry (one-line `UserError`): the table and the
-plans file must match the sha256 in the tables' manifest, the object meshes built here must
-have the manifest's ``object_set_hash``, and the arm capsules of `robot` the manifest's
-``link_radii_m``. `execute_plans` runs plans over ``workers`` processes (each builds the MuJoCo
+plans file must match the sha256 in the tables' manifest, and the object meshes built here and
+the arm model of `robot` the manifest's ``object_set_hash`` and ``arm_model_sha256``
+(`tables.check_geometry`; ``--allow-other-geometry`` turns that into a warning). `execute_plans` runs plans over ``workers`` processes (each builds the MuJoCo
 model of an object once per `Settings`); outcomes do not depend on the worker count (each plan
 starts from a reset model). `summarize` builds the JSON report.
 """
@@ -35,11 +35,13 @@ def sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def load_inputs(tables: str, split: str, objects_dir: str | None = None) -> dict:
-    """The table, plans, manifest and object models of a split, checked against each other."""
+def load_inputs(tables: str, split: str, objects_dir: str | None = None, allow_other_geometry: bool = False) -> dict:
+    """The table, plans, manifest and object models of a split, checked against each other and
+    against this checkout's geometry (`tables.check_geometry`: object set and arm model hashes;
+    with ``allow_other_geometry`` a mismatch is a warning in ``geometry_warnings``)."""
     from ..selfassess import robot as rb
     from ..selfassess.objects import get_objects, object_set_hash
-    from ..selfassess.tables import TableError, load_plans, load_split, plans_path
+    from ..selfassess.tables import TableError, check_geometry, load_plans, load_split, plans_path
     try:
         table, manifest = load_split(split, tables)
         path = os.path.join(tables, f"{split}.npz")
@@ -58,18 +60,13 @@ def load_inputs(tables: str, split: str, objects_dir: str | None = None) -> dict
     except (FileNotFoundError, ValueError) as e:
         raise UserError(f"--objects: {e}") from None
     h = object_set_hash(objects)
-    if h != manifest.get("object_set_hash"):
-        raise UserError(f"--tables {tables}: the plans were made for other object meshes (object_set_hash "
-                        f"{str(manifest.get('object_set_hash'))[:12]}, these meshes {h[:12]}); pass the --objects "
-                        f"folder they were generated with, or regenerate the tables")
-    radii = manifest.get("parameters", {}).get("link_radii_m")
-    here = {n: float(r) for n, r in zip(rb.LINK_NAMES, rb.LINK_RADII)}
-    if radii is not None and {k: float(v) for k, v in radii.items()} != here:
-        raise UserError(f"--tables {tables}: the plans were made for another arm collision model (manifest "
-                        f"link_radii_m {sorted(radii)} != robot.py {sorted(here)}); regenerate the tables with this "
-                        f"checkout or check out the code they were made with")
+    try:
+        warnings = check_geometry(manifest, f"--tables {tables}", h, rb.ARM_MODEL_SHA256, allow_other_geometry)
+    except TableError as e:
+        raise UserError(str(e)) from None
     return {"table": table, "plans": plans, "manifest": manifest, "objects": objects,
-            "sha256": {f"{split}.npz": entry["sha256"], f"{split}.plans.npz": psha}, "object_set_hash": h}
+            "sha256": {f"{split}.npz": entry["sha256"], f"{split}.plans.npz": psha}, "object_set_hash": h,
+            "arm_model_sha256": rb.ARM_MODEL_SHA256, "geometry_warnings": warnings}
 
 
 def choose(n_plans: int, sample: int | None, seed: int) -> np.ndarray:

@@ -63,6 +63,8 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=0, help="seed of the --sample draw")
     p.add_argument("--workers", type=int, default=1, help="processes (outcomes do not depend on it)")
     p.add_argument("--objects", default=None, help="the --objects folder the tables were generated with")
+    p.add_argument("--allow-other-geometry", action="store_true",
+                   help="only warn when the tables were made on another object set / arm model than this checkout's")
     p.add_argument("--friction", type=float, default=None, help="sliding friction of every contact (default 0.8)")
     p.add_argument("--grip-force", type=float, default=None, help="force limit of each finger (N, default 40)")
     p.add_argument("--json", default=None, help="write the report here")
@@ -98,7 +100,10 @@ def run(a, argv) -> dict:
     grid = None
     if a.sweep_friction is not None:
         grid = (_floats(a.sweep_friction, "--sweep-friction"), _floats(a.sweep_force, "--sweep-force"))
-    inp = batch.load_inputs(a.tables, a.split, a.objects)
+    inp = batch.load_inputs(a.tables, a.split, a.objects, a.allow_other_geometry)
+    for w in inp["geometry_warnings"]:
+        print(f"warning: --tables {a.tables}: made on other geometry ({w}); executing anyway "
+              f"(--allow-other-geometry)", file=sys.stderr)
     names = [o.name for o in inp["objects"]]
     chosen = batch.choose(len(inp["plans"]["plan_index"]), a.sample, a.seed)
     t0, c0 = time.time(), time.process_time()
@@ -106,7 +111,9 @@ def run(a, argv) -> dict:
     wall = time.time() - t0
     rep = {"command": "python -m tasks.reorientation.execute " + " ".join(argv), "tables": a.tables, "split": a.split,
            "sample": a.sample, "seed": a.seed, "plans_total": int(len(inp["plans"]["plan_index"])),
-           "sha256": inp["sha256"], "object_set_hash": inp["object_set_hash"], "settings": st.to_dict(),
+           "sha256": inp["sha256"], "object_set_hash": inp["object_set_hash"],
+           "arm_model_sha256": inp["arm_model_sha256"], "geometry_warnings": inp["geometry_warnings"],
+           "settings": st.to_dict(),
            "tolerance": {"pos_m": 0.02, "rot_deg": 15.0, "slip_m": 0.01, "slip_deg": 10.0, "contact_force_n": 1.0}}
     rep.update(batch.summarize(outcomes, names))
     timing = {"wall_seconds": round(wall, 1), "workers": a.workers,
@@ -156,7 +163,8 @@ def _ship(a, inp, chosen, outcomes, rep) -> None:
         "file": os.path.basename(path), "sha256": batch.sha256(path), "command": rep["command"],
         "seed": a.seed, "sample": a.sample, "plans_total": rep["plans_total"], "plans_executed": rep["plans"],
         "succeeded": rep["succeeded"], "agreement": rep["agreement"], "reasons": rep["reasons"],
-        "tables_sha256": inp["sha256"], "object_set_hash": inp["object_set_hash"], "settings": rep["settings"],
+        "tables_sha256": inp["sha256"], "object_set_hash": inp["object_set_hash"],
+        "arm_model_sha256": inp["arm_model_sha256"], "geometry_warnings": inp["geometry_warnings"], "settings": rep["settings"],
         "tolerance": rep["tolerance"], "versions": rep["versions"], "wall_seconds": rep["timing"]["wall_seconds"],
         "workers": a.workers, "cpu_seconds_executions": rep["timing"]["cpu_seconds_executions"],
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
