@@ -54,9 +54,11 @@ def _mesh_points(manifest: dict) -> np.ndarray:
                         f"{exc.name}: pip install -e \".[tables]\"") from None
     source = manifest.get("objects_source", "")
     objects = get_objects(None if str(source).startswith("built-in") else source)
-    if object_set_hash(objects) != manifest.get("object_set_hash"):
-        raise UserError("the reorientation tables were generated from other object meshes than "
-                        f"{source!r} gives now: regenerate the tables or restore the meshes")
+    built = object_set_hash(objects)
+    if built != manifest.get("object_set_hash"):
+        raise UserError(f"the reorientation tables were generated from other object meshes (object-set hash "
+                        f"{str(manifest.get('object_set_hash'))[:12]}) than {source!r} gives here ({built[:12]}): "
+                        "install by requirements.lock, or regenerate the tables")
     return object_points([o.mesh for o in objects])
 
 
