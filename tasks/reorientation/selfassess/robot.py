@@ -82,8 +82,9 @@ STRUCTURAL = (("forearm_wrist", "wrist2"),)
 SELF_LINK_PAIRS = tuple((i, j) for i in range(NUM_LINKS) for j in range(NUM_LINKS)
                         if (LINK_OF[i], LINK_OF[j]) in SRDF_ENABLED
                         and (LINK_NAMES[i], LINK_NAMES[j]) not in STRUCTURAL)
-# the gripper hangs off wrist 3; wrist 2 and wrist 3 hold it at a fixed distance (joint 6 turns it
-# about its own axis), so only the links up to wrist 1 can reach it
+# the gripper hangs off wrist 3 (always in contact with it) and turns about the flange axis next to
+# wrist 2, which never reaches it (the real wrist-2 mesh vs the gripper boxes: 0 of 3000 random q);
+# the links up to wrist 1 are checked against it
 SELF_GRIPPER_LINKS = tuple(k for k in range(NUM_LINKS) if LINK_OF[k] in ("base", "shoulder", "upper_arm", "forearm", "wrist1"))
 
 
