@@ -217,11 +217,7 @@ def verify(tables: str, split: str, sample: int | None, seed: int, resolution: f
         oid = int(t["object_id"][r])
         if oid not in cache:
             m = objects[oid].mesh
-            bvh = fcl.BVHModel()
-            bvh.beginModel(len(m.vertices), len(m.faces))
-            bvh.addSubModel(np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int32))
-            bvh.endModel()
-            cache[oid] = (fcl.CollisionObject(bvh), np.asarray(m.convex_hull.vertices))
+            cache[oid] = (_bvh(m.vertices, m.faces), np.asarray(m.convex_hull.vertices))
         obj, hull = cache[oid]
         poses = {"init": t["initial_pose"][r].astype(np.float64), "cand": t["candidate_pose"][r, j].astype(np.float64),
                  "target": t["target_pose"][r].astype(np.float64)}
