@@ -92,19 +92,26 @@ def mesh_in_dh(folder: str, elbow_offset: float, check_q: int = 64) -> list[np.n
     return ref
 
 
-def link_meshes(folder: str) -> list[list]:
-    """Per link, the trimesh meshes in its DH frame (the forearm once per `ELBOW_OFFSETS`)."""
+def link_placements(folder: str) -> list[tuple[int, float | None, np.ndarray, object]]:
+    """``(body, elbow offset or None, mesh-to-DH transform [4, 4], mesh in its own frame)`` for
+    every link, the forearm once per `ELBOW_OFFSETS`."""
     import trimesh
 
-    out = [[] for _ in LINK_NAMES]
+    out = []
     for e in ELBOW_OFFSETS:
         C = mesh_in_dh(folder, e)
         for i, f in enumerate(LINK_FILES):
-            if i != 3 and e != ELBOW_OFFSETS[0]:
-                continue
-            m = trimesh.load(os.path.join(folder, f), force="mesh")
-            m.apply_transform(C[i])
-            out[i].append(m)
+            if i == 3 or e == ELBOW_OFFSETS[0]:
+                out.append((i, e if i == 3 else None, C[i], trimesh.load(os.path.join(folder, f), force="mesh")))
+    return out
+
+
+def link_meshes(folder: str) -> list[list]:
+    """Per link, the trimesh meshes in its DH frame (the forearm once per `ELBOW_OFFSETS`)."""
+    out = [[] for _ in LINK_NAMES]
+    for body, _, C, m in link_placements(folder):
+        m.apply_transform(C)
+        out[body].append(m)
     return out
 
 

@@ -116,20 +116,13 @@ class MeshScene(Scene):
 
     def __init__(self, folder: str):
         super().__init__()
-        import trimesh
-
         from . import arm_reference as ar
         self.mesh_links, self.mesh_names, self.mesh_body, self.mesh_T = [], [], [], []
-        for e in ar.ELBOW_OFFSETS:
-            C = ar.mesh_in_dh(folder, e)
-            for b, (name, f) in enumerate(zip(ar.LINK_NAMES, ar.LINK_FILES)):
-                if b != 3 and e != ar.ELBOW_OFFSETS[0]:
-                    continue
-                m = trimesh.load(os.path.join(folder, f), force="mesh")
-                self.mesh_links.append(_bvh(m.vertices, m.faces))
-                self.mesh_names.append(name if b != 3 else f"forearm@{e:g}")
-                self.mesh_body.append(b)
-                self.mesh_T.append(C[b])
+        for b, e, C, m in ar.link_placements(folder):
+            self.mesh_links.append(_bvh(m.vertices, m.faces))
+            self.mesh_names.append(ar.LINK_NAMES[b] if e is None else f"forearm@{e:g}")
+            self.mesh_body.append(b)
+            self.mesh_T.append(C)
         link = [n.split("@")[0] for n in self.mesh_names]
         self.self_pairs = [(i, j) for i in range(len(link)) for j in range(len(link))
                            if (link[i], link[j]) in rb.SRDF_ENABLED]
