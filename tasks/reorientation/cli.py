@@ -16,6 +16,9 @@ from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
 from fapl_jax.progress import host_progress
 from tasks.reorientation import learning, sp_sim, task
+from tasks.reorientation.physics import labels as physics
+
+LABELS = ("kinematic", "physics")
 
 TASK = "reorientation"
 SHIPPED = learning.REPO / "data" / "reorientation" / "checkpoints"
@@ -35,6 +38,16 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="pi0 training epochs")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--max-train-samples", type=int, default=0, help="use the first N (0 = all)")
+    _add_label_args(p)
+
+
+def _add_label_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--labels", choices=LABELS, default="kinematic",
+                   help="the self-assessment: kinematic (a collision-free plan exists) or "
+                        "physics (it exists and executes in MuJoCo; reads --physics)")
+    p.add_argument("--physics", default=None,
+                   help=f"MuJoCo outcomes folder (default {physics.PHYSICS}; written by "
+                        "python -m tasks.reorientation.execute --outcomes)")
 
 
 def add_evaluate_args(p: argparse.ArgumentParser) -> None:
@@ -47,6 +60,7 @@ def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-table-mismatch", action="store_true",
                    help="only warn when --tables differ from those the checkpoints were "
                         "trained with")
+    _add_label_args(p)
 
 
 def _check_tables(folder: str, splits: tuple[str, ...]) -> dict:
@@ -66,8 +80,39 @@ def _check_tables(folder: str, splits: tuple[str, ...]) -> dict:
     return entries
 
 
+def _physics_dir(args) -> str:
+    return args.physics or str(learning.REPO / physics.PHYSICS)
+
+
+def _check_labels(args, splits: tuple[str, ...], physics_alone: bool) -> None:
+    """With --labels physics the outcomes of ``splits`` load and match --tables; --physics
+    without it is refused unless ``physics_alone`` (evaluate reads it for *executed*)."""
+    if args.labels != "physics":
+        if args.physics is not None and not physics_alone:
+            raise UserError(f"--physics {args.physics} is read only with --labels physics")
+        return
+    for split in splits:
+        physics.load_outcomes(_physics_dir(args), split, args.tables)
+
+
+def _outcome_shas(args, splits: tuple[str, ...]) -> dict | None:
+    """sha256 of the outcome files a --labels physics run read (None for kinematic)."""
+    if args.labels != "physics":
+        return None
+    folder = Path(_physics_dir(args))
+    return {s: artifacts.file_sha256(folder / f"{s}.outcomes.npz") for s in splits}
+
+
+def _labelled(table: dict, args, split: str) -> dict:
+    """``table`` under the chosen check: as stored, or "plan exists and executes"."""
+    if args.labels != "physics":
+        return table
+    return physics.apply_physics_labels(table, args.tables, split, _physics_dir(args))
+
+
 def check_train_args(args: argparse.Namespace) -> None:
     _check_tables(args.tables, ("train", "test"))
+    _check_labels(args, ("train", "test"), physics_alone=False)
 
 
 def check_evaluate_args(args: argparse.Namespace) -> None:
@@ -78,6 +123,7 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
     from fapl_jax import cli_checks
 
     entries = _check_tables(args.tables, ("test",))
+    _check_labels(args, ("test",), physics_alone=True)
     cli_checks.together(args, "--case", "--plot")
     cli_checks.case_index(args.case, int(entries["test"].get("num_samples", 0)),
                           f"the test tables in {args.tables}")
@@ -106,6 +152,8 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
     cfg = task.Pi0Config(epochs=args.pi0_epochs)
     want = {"seed": args.seed, "config": dataclasses.asdict(cfg),
             "num_train": int(len(table["index"])), "c_ref": c_ref}
+    if args.labels != "kinematic":  # kinematic runs predate the key: they stay reusable
+        want["labels"] = args.labels
     found = None if args.retrain_pi0 else artifacts.reusable_checkpoint(
         path, learning.pi0_template(geo), TASK, want)
     if found is not None:
@@ -121,6 +169,7 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
           f"{100 * top1:.2f}%")
     man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
                                   role="pi0", num_train=want["num_train"], c_ref=c_ref,
+                                  labels=args.labels,
                                   bc_loss=losses.tolist(), test_top1_pass=top1)
     artifacts.save_checkpoint(path, params, man)
     return params, man
@@ -133,7 +182,8 @@ def train(args: argparse.Namespace) -> None:
         raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
     table, tmanifest = learning.load_tables(args.tables, "train")
     test, _ = learning.load_tables(args.tables, "test")
-    table = _subset(table, args.max_train_samples)
+    table = _subset(_labelled(table, args, "train"), args.max_train_samples)
+    test = _labelled(test, args, "test")
     geo = learning.load_geometry(tmanifest)
     c_ref = task.reference_cost(table["passed"], table["cost"])
     params0, pi0_man = _pi0(out, args, geo, table, c_ref,
@@ -172,7 +222,8 @@ def train(args: argparse.Namespace) -> None:
     files["pi0.msgpack"] = pi0_sha
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
-        num_train=int(len(table["index"])), tables=str(args.tables),
+        num_train=int(len(table["index"])), tables=str(args.tables), labels=args.labels,
+        physics=_outcome_shas(args, ("train", "test")),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
         sp_sim={"bandwidth": bandwidth, "train_sweep": sweep}, dqn=stats, files=files)
@@ -187,7 +238,8 @@ def oracle_policy() -> Policy:
                   init_carry=lambda: (), stochastic=False)
 
 
-def _load_run(ckpt: Path, tables: str):
+def _load_run(ckpt: Path, tables: str, relabel=lambda table: table):
+    """(test table as stored, engine samples of ``relabel(test)``, FA params, manifest, c_ref)."""
     manifest = artifacts.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
     try:
         c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
@@ -197,7 +249,7 @@ def _load_run(ckpt: Path, tables: str):
     test, tmanifest = learning.load_tables(tables, "test")
     geo = learning.load_geometry(tmanifest)
     params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo), TASK)
-    samples = learning.engine_samples(params0, geo, test)
+    samples = learning.engine_samples(params0, geo, relabel(test))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     fa = {}
@@ -208,6 +260,28 @@ def _load_run(ckpt: Path, tables: str):
     return test, samples, fa, manifest, c_ref
 
 
+def _executed(args, rollouts: dict, test: dict) -> dict | None:
+    """Per method the *executed* column (``physics.executed_column``) under kinematic labels,
+    when the test outcomes are there; None under --labels physics (it equals tsr there)."""
+    if args.labels == "physics":
+        return None
+    try:
+        outcomes = physics.load_outcomes(_physics_dir(args), "test", args.tables)
+    except UserError as exc:
+        if args.physics is not None:
+            raise
+        print(f"note: no executed column ({exc})")
+        return None
+    return {name: physics.executed_column(r, test, outcomes) for name, r in rollouts.items()}
+
+
+def _physics_record(args) -> dict:
+    """Which outcomes the executed column or the physics labels came from."""
+    folder = Path(_physics_dir(args))
+    return {"folder": args.physics or physics.PHYSICS,
+            "test_outcomes_sha256": artifacts.file_sha256(folder / "test.outcomes.npz")}
+
+
 def evaluate(args: argparse.Namespace) -> None:
     from tasks.reorientation import analysis
 
@@ -215,7 +289,12 @@ def evaluate(args: argparse.Namespace) -> None:
     if args.eval_seeds < 1:
         raise UserError(f"--eval-seeds {args.eval_seeds}: must be >= 1")
     ckpt = Path(args.checkpoints)
-    test, samples, fa, train_manifest, c_ref = _load_run(ckpt, args.tables)
+    test, samples, fa, train_manifest, c_ref = _load_run(
+        ckpt, args.tables, lambda t: _labelled(t, args, "test"))
+    trained_labels = train_manifest.get("labels", "kinematic")
+    if trained_labels != args.labels:
+        print(f"note: --checkpoints {ckpt} were trained under --labels {trained_labels}; "
+              f"evaluating under --labels {args.labels}")
     spec = task.episode_spec(c_ref)
     num_seeds = int(jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0])
     bandwidth = (train_manifest.get("sp_sim") or {}).get("bandwidth")
@@ -234,6 +313,9 @@ def evaluate(args: argparse.Namespace) -> None:
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
     rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
     summaries = evaluation.summarize_methods(rollouts, key_boot)
+    executed = _executed(args, rollouts, test)
+    for name, column in (executed or {}).items():
+        summaries[name]["executed"] = column
     corr = analysis.candidate_correlation(samples)
     claim = analysis.claim_vs_sp(summaries)
     orderings = analysis.paired_claims(summaries)
@@ -244,11 +326,16 @@ def evaluate(args: argparse.Namespace) -> None:
     results = evaluation.results_document(
         TASK, "test", n, spec, summaries, order, manifest,
         pi0={"top1_pass": learning.pi0_top1_pass(samples)}, correlation=corr,
-        claim_fmp_beat_sp=claim, orderings=orderings, sp_sim_bandwidth=bandwidth, c_ref=c_ref)
+        claim_fmp_beat_sp=claim, orderings=orderings, sp_sim_bandwidth=bandwidth, c_ref=c_ref,
+        labels=args.labels, trained_labels=trained_labels,
+        physics=_physics_record(args) if executed or args.labels == "physics" else None)
     print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
           f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
           f"{num_seeds} training seeds")
     print(evaluation.format_table(summaries, order, paper=PAPER_TABLE_III, with_pc=True))
+    if executed:
+        print("executed in MuJoCo (passing choice also succeeds), % of test samples: " +
+              ", ".join(f"{m} {100 * executed[m]['mean']:.2f}" for m in order))
     print(analysis.format_claim(claim))
     print(analysis.format_paired_claims(orderings))
     print(analysis.format_correlation(corr))

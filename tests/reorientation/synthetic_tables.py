@@ -65,3 +65,30 @@ def write_folder(folder: str, n_train: int = 48, n_test: int = 16, seed: int = 0
     with open(os.path.join(folder, "manifest.json"), "w") as f:
         json.dump(manifest, f)
     return folder
+
+
+def write_outcomes(folder: str, tables_dir: str, seed: int = 0, fail: float = 0.3) -> str:
+    """Physics outcomes in the shipped schema for every passing candidate of ``tables_dir``:
+    a ``fail`` fraction (drawn with ``seed``) failed in MuJoCo. No mujoco needed."""
+    os.makedirs(folder, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    splits = {}
+    for split in ("train", "test"):
+        name = f"{split}.npz"
+        table = tables.load_table(os.path.join(tables_dir, name))
+        r, c = np.nonzero(table["passed"])
+        success = rng.random(len(r)) >= fail
+        arrays = {"plan_index": table["index"][r].astype(np.int64), "plan_candidate": c.astype(np.int64),
+                  "executed": np.ones(len(r), bool), "success": success,
+                  "reason": np.where(success, 0, 1).astype(np.int8)}
+        path = os.path.join(folder, f"{split}.outcomes.npz")
+        np.savez_compressed(path, **arrays)
+        splits[split] = {"sha256": _sha(path), "tables_sha256": {name: _sha(os.path.join(tables_dir, name))}}
+    with open(os.path.join(folder, "manifest.json"), "w") as f:
+        json.dump({"schema": "fapl-jax/reorientation-physics/1", "splits": splits, "synthetic": True}, f)
+    return folder
+
+
+def _sha(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()

@@ -150,6 +150,25 @@ def test_same_seed_same_outcomes(inp, cube_plans):
     assert list(batch.choose(1476, 20, 0)) == list(batch.choose(1476, 20, 0))
 
 
+def test_interrupted_outcomes_resume_from_the_last_chunk(tmp_path, inp, cube_plans):
+    """A progress file cut inside its last line resumes with only the missing plans run, to the
+    outcomes of an uninterrupted run; another header is refused with the fix."""
+    chosen, st, prog = np.array(cube_plans), sc.Settings(), str(tmp_path / "p.jsonl")
+    header = {"split": "test", "plans": chosen.tolist()}
+    full = batch.execute_resumable(inp, chosen, st, 1, prog, header, chunk=1, log=lambda m: None)
+    lines = open(prog).read().split("\n")
+    assert len(lines) == 2 + len(chosen)  # header, one line per plan, the final ""
+    with open(prog, "w") as f:  # torn while appending the second plan
+        f.write("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])
+    said = []
+    again = batch.execute_resumable(inp, chosen, st, 1, prog, header, chunk=1, log=said.append)
+    assert said[0].startswith("resuming: 1 of 2") and said[-1] == "executed 2 / 2 plans"
+    strip = lambda o: [{k: v for k, v in x.items() if k != "cpu_seconds"} for x in o]  # noqa: E731
+    assert strip(again) == strip(json.loads(json.dumps(full)))
+    with pytest.raises(UserError, match="other tables, settings or plans; delete"):
+        batch.execute_resumable(inp, chosen, st, 1, prog, dict(header, split="train"))
+
+
 def test_without_mujoco_one_line_with_the_pip_command(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "mujoco", None)
     assert main(["--split", "test", "--sample", "1"]) == 2

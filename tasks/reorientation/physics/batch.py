@@ -134,6 +134,56 @@ def execute_plans(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: int =
     return out
 
 
+def execute_resumable(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: int, progress: str,
+                      header: dict, chunk: int = 64, log=print) -> list[dict]:
+    """`execute_plans` in chunks of ``chunk`` plans, each chunk's outcomes appended (one JSON
+    line per plan, fsynced) to ``progress``; a rerun with the same ``header`` (tables, settings,
+    plans) skips what is there, so an interrupted split loses at most one chunk. A torn last
+    line is dropped; another header or a corrupt line is refused (delete the file to restart)."""
+    done = _read_progress(progress, header)
+    if not done:
+        atomic_write_bytes(progress, (json.dumps({"header": header}) + "\n").encode())
+    todo = [int(p) for p in chosen if int(p) not in done]
+    if done:
+        log(f"resuming: {len(done)} of {len(chosen)} plans already in {progress}")
+    for start in range(0, len(todo), chunk):
+        outs = execute_plans(inp, np.asarray(todo[start:start + chunk]), st, workers)
+        with open(progress, "a") as f:
+            f.writelines(json.dumps(o) + "\n" for o in outs)
+            f.flush()
+            os.fsync(f.fileno())
+        done.update({int(o["plan"]): o for o in outs})
+        log(f"executed {len(done)} / {len(chosen)} plans")
+    return [done[int(p)] for p in chosen]
+
+
+def _read_progress(path: str, header: dict) -> dict[int, dict]:
+    """Outcomes by plan from a progress file written under ``header`` (empty if none)."""
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as f:
+        lines = f.read().split("\n")
+    fix = f"delete {path} to start the split again"
+    try:
+        first = json.loads(lines[0])["header"]
+    except (ValueError, KeyError, TypeError):
+        raise UserError(f"{path}: not a progress file of this command; {fix}") from None
+    if first != json.loads(json.dumps(header)):
+        raise UserError(f"{path}: written for other tables, settings or plans; {fix}")
+    done = {}
+    for k, line in enumerate(lines[1:], start=2):
+        if not line:
+            continue
+        try:
+            o = json.loads(line)
+            done[int(o["plan"])] = o
+        except (ValueError, KeyError, TypeError):
+            if k == len(lines):  # the torn tail of an interrupted append
+                break
+            raise UserError(f"{path}: line {k} is corrupt; {fix}") from None
+    return done
+
+
 # ---------------------------------------------------------------- report
 def _quantiles(x: list) -> dict | None:
     x = np.asarray([v for v in x if v is not None], float)

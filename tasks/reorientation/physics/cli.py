@@ -10,7 +10,8 @@ and classified: success (the object ends within 2 cm and 15 degrees of the targe
 dropped, touched nothing it should not) or one reason. ``--json`` writes the report (plans,
 succeeded, agreement, reasons, per object, grasp closure, per-plan outcomes; timings apart
 under ``timing``), ``--outcomes DIR`` ships the outcomes beside a manifest for
-``--labels physics``, ``--render PATH`` draws a frame strip of one success and one failure.
+``--labels physics`` (resumable: an interrupted run picks up from the last finished chunk
+of 64 plans in ``DIR/.<split>.progress.jsonl``), ``--render PATH`` draws a frame strip of one success and one failure.
 Needs the ``[sim]`` extra (mujoco); the outcomes do not depend on ``--workers``.
 """
 
@@ -107,7 +108,12 @@ def run(a, argv) -> dict:
     names = [o.name for o in inp["objects"]]
     chosen = batch.choose(len(inp["plans"]["plan_index"]), a.sample, a.seed)
     t0, c0 = time.time(), time.process_time()
-    outcomes = batch.execute_plans(inp, chosen, st, a.workers)
+    if a.outcomes:  # the long case (a whole split): resumable chunk by chunk
+        header = {"split": a.split, "tables_sha256": inp["sha256"], "settings": st.to_dict(),
+                  "plans": batch.hashlib.sha256(chosen.astype(np.int64).tobytes()).hexdigest()}
+        outcomes = batch.execute_resumable(inp, chosen, st, a.workers, _progress_path(a), header)
+    else:
+        outcomes = batch.execute_plans(inp, chosen, st, a.workers)
     wall = time.time() - t0
     rep = {"command": "python -m tasks.reorientation.execute " + " ".join(argv), "tables": a.tables, "split": a.split,
            "sample": a.sample, "seed": a.seed, "plans_total": int(len(inp["plans"]["plan_index"])),
@@ -142,6 +148,10 @@ def run(a, argv) -> dict:
     return rep
 
 
+def _progress_path(a) -> str:
+    return os.path.join(a.outcomes, f".{a.split}.progress.jsonl")
+
+
 def _ship(a, inp, chosen, outcomes, rep) -> None:
     """Write ``<split>.outcomes.npz`` and merge its entry into ``manifest.json`` (both atomic)."""
     import json
@@ -169,6 +179,8 @@ def _ship(a, inp, chosen, outcomes, rep) -> None:
         "workers": a.workers, "cpu_seconds_executions": rep["timing"]["cpu_seconds_executions"],
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     batch.write_json(mpath, man)
+    if os.path.exists(_progress_path(a)):
+        os.unlink(_progress_path(a))
 
 
 def main(argv=None) -> int:
