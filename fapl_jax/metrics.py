@@ -62,3 +62,44 @@ def summarize(passed: np.ndarray, trials: np.ndarray, cost: np.ndarray, key: Arr
         "seeds": per_seed,
         "tsr_seed_std": float(np.std([s["tsr"] for s in per_seed])),
     }
+
+
+def paired_claims(summaries: dict, claims, metrics=("tsr", "pc_inv")) -> dict:
+    """For each (A, B) of ``claims``: per-seed A - B of each metric (``summarize``'s ``seeds``)
+    with its mean and a 95% interval over seeds (normal approximation, t-free for brevity).
+    Seed s of A pairs with seed s of B; a method
+    with one seed (deterministic: SP, SP-sim, Oracle) is paired with every seed of the other.
+    ``holds`` = the interval lies above 0; with one seed on both sides there is no interval."""
+    out = {}
+    for a, b in claims:
+        if a not in summaries or b not in summaries:
+            continue
+        sa, sb = summaries[a]["seeds"], summaries[b]["seeds"]
+        n = max(len(sa), len(sb))
+        entry = {"num_seeds": n}
+        for metric in metrics:
+            da = np.array([s[metric] for s in sa] * (n if len(sa) == 1 else 1))[:n]
+            db = np.array([s[metric] for s in sb] * (n if len(sb) == 1 else 1))[:n]
+            diffs = da - db
+            half = 1.96 * diffs.std(ddof=1) / np.sqrt(n) if n > 1 else None
+            ci = None if half is None else [float(diffs.mean() - half), float(diffs.mean() + half)]
+            entry[metric] = {"per_seed_diff": diffs.tolist(), "mean_diff": float(diffs.mean()),
+                             "ci95": ci, "holds": bool(ci is not None and ci[0] > 0)}
+        out[f"{a} > {b}"] = entry
+    return out
+
+
+def format_paired_claims(claims: dict) -> str:
+    """``paired_claims`` as text lines: tsr in points, 100/pc where it was compared."""
+    def part(e, scale, fmt):
+        if e["ci95"] is None:
+            return f"{scale * e['mean_diff']:{fmt}} (both deterministic: no seed interval)"
+        lo, hi = e["ci95"]
+        return (f"{scale * e['mean_diff']:{fmt}} [{scale * lo:{fmt}}, {scale * hi:{fmt}}] "
+                f"{'holds' if e['holds'] else 'does not hold'}")
+
+    lines = ["Orderings (A - B, tsr in points, 95% interval over seeds; holds = interval above 0):"]
+    for name, e in claims.items():
+        row = f"  {name:16s} tsr {part(e['tsr'], 100, '+6.2f')}"
+        lines.append(row + (f"; 100/pc {part(e['pc_inv'], 1, '+.3f')}" if "pc_inv" in e else ""))
+    return "\n".join(lines)

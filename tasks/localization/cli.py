@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fapl_jax import artifacts, dqn, evaluation, policies, training
+from fapl_jax import artifacts, dqn, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
 from fapl_jax import progress
 from fapl_jax.curves import CurveLog
@@ -29,6 +29,10 @@ SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
 BASELINES = ("LPRE", "SP", "SP-k")
 TEST_DATA = "test_data.npz"  # S-1..S-3 as generated at training time (see README)
 ORDER = ("LPRE", "SP", "SP-k", "FMP-1", "FMP-1.5", "FMP-2")
+# The paper's localization claims (Tables IV-VI), each a paired tsr difference over seeds
+# (training seeds for the heads, evaluation keys for LPRE; SP and SP-k are deterministic).
+CLAIMS = (("FMP-1", "SP"), ("FMP-1.5", "SP"), ("FMP-2", "SP"), ("FMP-1", "SP-k"),
+          ("FMP-1.5", "FMP-1"), ("FMP-2", "FMP-1"), ("LPRE", "SP"))
 # Paper Table V (k = 5, 9, 15) and Table VI (FMP-1.5, k = 15): tsr/% for S-1, S-2, S-3, avg,
 # then tns for S-1, S-2, S-3, avg. SP-k is ours (not in the paper).
 PAPER = {
@@ -358,9 +362,24 @@ def _methods_for_k(ckpt: Path, manifest: dict, k: int, size: int, channels: int,
 
 
 def _average(per_seq: dict[str, dict], names: list[str]) -> dict:
-    """Mean over sequences of tsr and tns (the paper's 'avg' column)."""
-    return {n: {m: float(np.nanmean([per_seq[s]["methods"][n][m] for s in per_seq]))
-                for m in ("tsr", "tns")} for n in names}
+    """The paper's 'avg' column: per method the mean over sequences of tsr and tns, and the
+    same per seed (seed s averaged over the sequences) for the paired orderings."""
+    out = {}
+    for n in names:
+        seeds = [per_seq[s]["methods"][n]["seeds"] for s in per_seq]
+        per_seed = [{m: float(np.nanmean([sq[i][m] for sq in seeds])) for m in ("tsr", "tns")}
+                    for i in range(len(seeds[0]))]
+        out[n] = {m: float(np.nanmean([per_seq[s]["methods"][n][m] for s in per_seq]))
+                  for m in ("tsr", "tns")}
+        out[n].update(seeds=per_seed, tsr_seed_std=float(np.std([p["tsr"] for p in per_seed])))
+    return out
+
+
+def orderings(per_seq: dict[str, dict], avg: dict) -> dict:
+    """`CLAIMS` as paired tsr differences with 95% seed intervals, per sequence and averaged."""
+    out = {s: metrics.paired_claims(v["methods"], CLAIMS, ("tsr",)) for s, v in per_seq.items()}
+    out["average"] = metrics.paired_claims(avg, CLAIMS, ("tsr",))
+    return out
 
 
 def format_localization_table(k: int, per_seq: dict, avg: dict, names: list[str]) -> str:
@@ -436,8 +455,12 @@ def evaluate(args: argparse.Namespace) -> None:
                 "eval_seconds": round(time.time() - t0, 2)}
             bar.update(1)
         avg = _average(per_seq, names)
-        results["k"][str(k)] = {"sequences": per_seq, "average": {"methods": avg}}
+        claims = orderings(per_seq, avg)
+        results["k"][str(k)] = {"sequences": per_seq, "average": {"methods": avg},
+                                "orderings": claims}
         printed.append(format_localization_table(k, per_seq, avg, names) + "\n" +
+                       "averaged over the sequences: " +
+                       metrics.format_paired_claims(claims["average"]) + "\n" +
                        "pi0 heat maps: " + "; ".join(
             f"{n} top-1-within-k {v['pi0']['top1_within_k']:.3f}, mass outside top-1 box "
             f"{v['pi0']['mass_outside_top1_box']:.3f}, 2nd mode >= peak/2 "

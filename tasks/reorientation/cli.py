@@ -10,7 +10,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from fapl_jax import artifacts, evaluation, policies, training
+from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.episode import Policy
 from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
@@ -318,7 +318,7 @@ def evaluate(args: argparse.Namespace) -> None:
         summaries[name]["executed"] = column
     corr = analysis.candidate_correlation(samples)
     claim = analysis.claim_vs_sp(summaries)
-    orderings = analysis.paired_claims(summaries)
+    orderings = metrics.paired_claims(summaries, analysis.CLAIMS)
     n = int(len(test["index"]))
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
@@ -337,7 +337,7 @@ def evaluate(args: argparse.Namespace) -> None:
         print("executed in MuJoCo (passing choice also succeeds), % of test samples: " +
               ", ".join(f"{m} {100 * executed[m]['mean']:.2f}" for m in order))
     print(analysis.format_claim(claim))
-    print(analysis.format_paired_claims(orderings))
+    print(metrics.format_paired_claims(orderings))
     print(analysis.format_correlation(corr))
     out = Path(args.out)
     artifacts.atomic_write_json(out / "results.json", results)
