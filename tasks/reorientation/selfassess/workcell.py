@@ -16,11 +16,13 @@ grasp sits 3 mm above the table, between the fingers of the open gripper).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import fcl
 import numpy as np
 
+from . import fastcheck as fc
 from . import robot as rb
 from .kinematics import fk_frames
 from .robot import GRIPPER_BOXES, GRIPPER_OPENING, MAX_GRASP_WIDTH, TCP_OFFSET  # noqa: F401 (re-exported)
@@ -66,11 +68,31 @@ CERT = Margins(body=0.002, table=0.0)
 LIFT_TABLE_TOL = 0.001        # a carried object leaving / reaching the table may dip this far below z = 0
 
 
+# False: the planner's checks use `fastcheck` (the same answers bit for bit, fewer NumPy calls);
+# True: the reference `robot.robot_hits` / `robot.link_segments` (benchmarks/tables.py compares them)
+REFERENCE_CHECKER = False
+
+
+@contextmanager
+def reference_checker(on: bool = True):
+    """Run the block with the reference checker (``on``) or the fast one, then restore the setting."""
+    global REFERENCE_CHECKER
+    old, REFERENCE_CHECKER = REFERENCE_CHECKER, on
+    try:
+        yield
+    finally:
+        REFERENCE_CHECKER = old
+
+
+def _link_segments(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (rb.link_segments if REFERENCE_CHECKER else fc.link_segments)(F)
+
+
 def robot_env_collision(q: np.ndarray, frames: np.ndarray | None = None, margins: Margins = PLAN,
                         boxes: np.ndarray | None = None) -> np.ndarray:
     """Arm + gripper vs table, obstacles (default all) and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
     F = fk_frames(q) if frames is None else frames
-    return rb.robot_hits(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
+    return (rb.robot_hits if REFERENCE_CHECKER else fc.robot_hits)(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
 
 
 # ---------------------------------------------------------------- FCL helpers
@@ -165,7 +187,7 @@ class MeshChecker:
     def _near(self, F: np.ndarray, ctr: np.ndarray, gripper_margin: float | None):
         """Conservative prefilter: links ``[B, L]`` and gripper boxes ``[B, 3]`` whose grown volume
         reaches the object's bounding sphere about ``ctr [B, 3]``."""
-        p0, p1 = rb.link_segments(F)
+        p0, p1 = _link_segments(F)
         rl = rb.LINK_RADII + self.margins.body + self.radius
         near_l = _seg_point_d2(p0, p1, ctr[:, None]) < rl ** 2
         if gripper_margin is None:

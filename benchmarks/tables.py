@@ -1,0 +1,116 @@
+"""Old vs new collision checker on the same reorientation table samples, in one run.
+
+    python benchmarks/tables.py --num-samples 10                       # built-in objects, test split
+    python benchmarks/tables.py --num-samples 6 --scan runs/scan16k   # a ~16k-face "scanned" mesh
+
+Each sample is generated twice in this process, once with the reference checker
+(`robot.robot_hits`, `workcell.REFERENCE_CHECKER = True`) and once with `fastcheck`, alternating
+so that both see the same machine load; CPU time is `time.process_time` of the job (the per-object
+setup, stable poses and grasp sets, is built once before and not counted). The table and plans
+arrays of the two runs must be equal (timings aside), or the benchmark fails. ``--scan DIR`` writes
+a subdivided, noise-perturbed sphere-ish mesh with open UV seams (duplicated seam vertices, as a
+scanner's OBJ export has them) to ``DIR/scan16k.obj`` and uses that folder as ``--objects``. The
+last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from tasks.reorientation.selfassess import feasibility as fz  # noqa: E402
+from tasks.reorientation.selfassess import workcell as wc  # noqa: E402
+from tasks.reorientation.selfassess.objects import get_objects  # noqa: E402
+from tasks.reorientation.selfassess.tables import samples_to_plans, samples_to_table  # noqa: E402
+
+
+def write_scan(folder: str, seed: int = 0) -> str:
+    """A ~16k-face closed mesh as a scan exports it: an icosphere subdivided 5 times (20,480 faces),
+    squashed to a 9 x 6 x 5 cm pebble, every vertex moved by 0.4 mm noise along its normal, written
+    as OBJ with UV coordinates whose seam (the u = 0 / 1 meridian) duplicates vertices, so the file
+    itself is open along it. Returns the file path."""
+    import trimesh
+    m = trimesh.creation.icosphere(subdivisions=5)
+    rng = np.random.default_rng(seed)
+    v = m.vertices * [0.045, 0.03, 0.025]
+    n = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+    v = v + n * rng.normal(0.0, 0.0004, (len(v), 1))
+    u = (np.arctan2(n[:, 1], n[:, 0]) / (2 * np.pi)) % 1.0
+    w = np.arccos(np.clip(n[:, 2], -1, 1)) / np.pi
+    lines, uvs, faces = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in v], [], []
+    for f in m.faces:
+        fu = u[f].copy()
+        if fu.max() - fu.min() > 0.5:                  # a face across the seam gets its own UVs
+            fu[fu < 0.5] += 1.0
+        idx = []
+        for vi, uu in zip(f, fu):
+            uvs.append(f"vt {uu:.6f} {w[vi]:.6f}")
+            idx.append(f"{vi + 1}/{len(uvs)}")
+        faces.append("f " + " ".join(idx))
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "scan16k.obj")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines + uvs + faces) + "\n")
+    return path
+
+
+def _equal(a: list, b: list) -> list[str]:
+    """Names of the table / plans arrays that differ between sample lists ``a`` and ``b`` (timings aside)."""
+    bad = []
+    for conv in (samples_to_table, lambda s: samples_to_plans(s, fz.NUM_SEGMENTS)):
+        x, y = conv(a), conv(b)
+        bad += [k for k in x if k != "cpu_seconds" and not np.array_equal(x[k], y[k])]
+    return bad
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--num-samples", type=int, default=10)
+    p.add_argument("--start", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split-id", type=int, default=1, help="0 train, 1 test (default)")
+    p.add_argument("--objects", default=None, help="folder of .obj/.stl meshes (default: the built-in set)")
+    p.add_argument("--scan", default=None, help="write the ~16k-face scan mesh into this folder and use it as --objects")
+    p.add_argument("--cache", default="runs/reorientation/cache", help="grasp-set cache folder")
+    a = p.parse_args()
+    if a.num_samples < 1:
+        p.error("--num-samples must be >= 1")
+    if a.scan:
+        write_scan(a.scan)
+        a.objects = a.scan
+    fz.GRASP_CACHE_DIR = a.cache
+    objects = get_objects(a.objects)
+    t0 = time.process_time()
+    used = {(a.start + k) % len(objects) for k in range(a.num_samples)}
+    for k in sorted(used):
+        fz.object_data(objects[k])
+    setup = time.process_time() - t0
+    runs = {"old": [], "new": []}
+    for i in range(a.start, a.start + a.num_samples):
+        for name, ref in (("old", True), ("new", False)):
+            with wc.reference_checker(ref):
+                runs[name].append(fz.run_sample(a.seed, i, objects, split=a.split_id))
+    bad = _equal(runs["old"], runs["new"])
+    cpu = {k: float(np.mean([s.seconds for s in v])) for k, v in runs.items()}
+    out = {"benchmark": "tables.old_vs_new_checker", "objects": a.objects or "builtin",
+           "faces": [int(len(objects[k].mesh.faces)) for k in sorted(used)], "num_samples": a.num_samples,
+           "start": a.start, "seed": a.seed, "split_id": a.split_id,
+           "cpu_s_per_sample_old": cpu["old"], "cpu_s_per_sample_new": cpu["new"], "ratio": cpu["old"] / cpu["new"],
+           "per_sample_old": [round(s.seconds, 3) for s in runs["old"]],
+           "per_sample_new": [round(s.seconds, 3) for s in runs["new"]],
+           "object_setup_cpu_s": setup, "arrays_equal": not bad, "differing_arrays": bad}
+    print(json.dumps(out))
+    sys.stdout.flush()
+    if bad:
+        raise SystemExit(f"error: old and new checker tables differ in {bad}")
+
+
+if __name__ == "__main__":
+    main()
