@@ -8,7 +8,7 @@ Each sample is generated twice in this process, once with the reference checker
 so that both see the same machine load; CPU time is `time.process_time` of the job (the per-object
 setup, stable poses and grasp sets, is built once before and not counted). The table and plans
 arrays of the two runs must be equal (timings aside), or the benchmark fails. ``--scan DIR`` writes
-a subdivided, noise-perturbed sphere-ish mesh with open UV seams (duplicated seam vertices, as a
+a subdivided, noise-perturbed mug with open UV seams (duplicated seam vertices, as a
 scanner's OBJ export has them) to ``DIR/scan16k.obj`` and uses that folder as ``--objects``. The
 last line printed is one JSON object.
 """
@@ -27,32 +27,36 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from tasks.reorientation.selfassess import feasibility as fz  # noqa: E402
 from tasks.reorientation.selfassess import workcell as wc  # noqa: E402
-from tasks.reorientation.selfassess.objects import get_objects  # noqa: E402
+from tasks.reorientation.selfassess.objects import OBJECT_NAMES, get_objects  # noqa: E402
 from tasks.reorientation.selfassess.tables import samples_to_plans, samples_to_table  # noqa: E402
 
 
 def write_scan(folder: str, seed: int = 0) -> str:
-    """A ~16k-face closed mesh as a scan exports it: an icosphere subdivided 5 times (20,480 faces),
-    squashed to a 9 x 6 x 5 cm pebble, every vertex moved by 0.4 mm noise along its normal, written
-    as OBJ with UV coordinates whose seam (the u = 0 / 1 meridian) duplicates vertices, so the file
-    itself is open along it. Returns the file path."""
+    """A ~16k-face closed mesh as a scan exports it: the built-in mug subdivided to 7 mm edges
+    (16,364 faces), every vertex moved by 0.3 mm noise along its normal, written as OBJ with
+    cylindrical UV coordinates whose seam duplicates vertices (the file itself is open along it;
+    the loader welds it). Returns the file path."""
     import trimesh
-    m = trimesh.creation.icosphere(subdivisions=5)
-    rng = np.random.default_rng(seed)
-    v = m.vertices * [0.045, 0.03, 0.025]
-    n = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
-    v = v + n * rng.normal(0.0, 0.0004, (len(v), 1))
-    u = (np.arctan2(n[:, 1], n[:, 0]) / (2 * np.pi)) % 1.0
-    w = np.arccos(np.clip(n[:, 2], -1, 1)) / np.pi
-    lines, uvs, faces = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in v], [], []
-    for f in m.faces:
-        fu = u[f].copy()
-        if fu.max() - fu.min() > 0.5:                  # a face across the seam gets its own UVs
-            fu[fu < 0.5] += 1.0
+
+    from tasks.reorientation.selfassess.objects import builtin_objects
+    mug = builtin_objects()[OBJECT_NAMES.index("mug")].mesh
+    v, f = trimesh.remesh.subdivide_to_size(mug.vertices, mug.faces, max_edge=0.007)
+    m = trimesh.Trimesh(v, f, process=True)
+    v = m.vertices + m.vertex_normals * np.random.default_rng(seed).normal(0.0, 0.0003, (len(m.vertices), 1))
+    u = (np.arctan2(v[:, 1], v[:, 0]) / (2 * np.pi)) % 1.0
+    w = (v[:, 2] - v[:, 2].min()) / np.ptp(v[:, 2])
+    lines = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in v]
+    uvs = [f"vt {a:.6f} {b:.6f}" for a, b in zip(u, w)]            # one UV per vertex, except at the seam
+    faces = []
+    for face in m.faces:
+        fu = u[face]
         idx = []
-        for vi, uu in zip(f, fu):
-            uvs.append(f"vt {uu:.6f} {w[vi]:.6f}")
-            idx.append(f"{vi + 1}/{len(uvs)}")
+        for vi, uu in zip(face, fu):
+            if fu.max() - fu.min() > 0.5 and uu < 0.5:   # a corner across the seam: its own UV (u + 1)
+                uvs.append(f"vt {uu + 1.0:.6f} {w[vi]:.6f}")
+                idx.append(f"{vi + 1}/{len(uvs)}")
+            else:
+                idx.append(f"{vi + 1}/{vi + 1}")
         faces.append("f " + " ".join(idx))
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "scan16k.obj")

@@ -164,9 +164,9 @@ def overlaps(lo, hi, env_boxes, live) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """The AABB prefilters of `robot.robot_hits`, for the states ``live [B]``: robot bodies ``lo, hi
     [B, L + 3, 3]`` vs the obstacles ``[K, 2, 3]`` -> ``[B, L + 3, K]``, the self pairs -> ``[B, P]``
     and the gripper boxes vs the links -> ``[B, 3, G]`` (one all-pairs test, axis by axis)."""
-    B, K = len(lo), len(env_boxes)
-    LO = np.concatenate([lo, np.broadcast_to(env_boxes[:, 0], (B, K, 3))], 1)      # [B, L + 3 + K, 3]
-    HI = np.concatenate([hi, np.broadcast_to(env_boxes[:, 1], (B, K, 3))], 1)
+    n = lo.shape[1]
+    LO, HI = np.empty((len(lo), n + len(env_boxes), 3)), np.empty((len(lo), n + len(env_boxes), 3))
+    LO[:, :n], LO[:, n:], HI[:, :n], HI[:, n:] = lo, env_boxes[:, 0], hi, env_boxes[:, 1]   # [B, L + 3 + K, 3]
     m = live[:, None, None]
     for i in range(3):
         m = m & (lo[:, :, None, i] <= HI[:, None, :, i]) & (LO[:, None, :, i] <= hi[:, :, None, i])
