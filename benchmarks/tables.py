@@ -7,7 +7,8 @@ Each sample is generated twice in this process, once with the reference checker
 (`robot.robot_hits`, `workcell.REFERENCE_CHECKER = True`) and once with `fastcheck`, alternating
 so that both see the same machine load; CPU time is `time.process_time` of the job (the per-object
 setup, stable poses and grasp sets, is built once before and not counted). The table and plans
-arrays of the two runs must be equal (timings aside), or the benchmark fails. ``--scan DIR`` writes
+arrays of the two runs must be equal (timings aside: CPU seconds and the count of OMPL's
+wall-clock guard, which a loaded machine can trip), or the benchmark fails. ``--scan DIR`` writes
 a subdivided, noise-perturbed mug with open UV seams (duplicated seam vertices, as a
 scanner's OBJ export has them) to ``DIR/scan16k.obj`` and uses that folder as ``--objects``. The
 last line printed is one JSON object.
@@ -65,12 +66,17 @@ def write_scan(folder: str, seed: int = 0) -> str:
     return path
 
 
+# timings: CPU seconds, and the OMPL wall-clock guard (20 s, `PlannerConfig.time_guard`) that a loaded
+# machine can trip in one run and not the other (reported, not compared)
+TIMINGS = ("cpu_seconds", "guard_hits")
+
+
 def _equal(a: list, b: list) -> list[str]:
     """Names of the table / plans arrays that differ between sample lists ``a`` and ``b`` (timings aside)."""
     bad = []
     for conv in (samples_to_table, lambda s: samples_to_plans(s, fz.NUM_SEGMENTS)):
         x, y = conv(a), conv(b)
-        bad += [k for k in x if k != "cpu_seconds" and not np.array_equal(x[k], y[k])]
+        bad += [k for k in x if k not in TIMINGS and not np.array_equal(x[k], y[k])]
     return bad
 
 
@@ -109,6 +115,8 @@ def main() -> None:
            "cpu_s_per_sample_old": cpu["old"], "cpu_s_per_sample_new": cpu["new"], "ratio": cpu["old"] / cpu["new"],
            "per_sample_old": [round(s.seconds, 3) for s in runs["old"]],
            "per_sample_new": [round(s.seconds, 3) for s in runs["new"]],
+           "guard_hits_old": sum(s.stats.guard_hits for s in runs["old"]),
+           "guard_hits_new": sum(s.stats.guard_hits for s in runs["new"]),
            "object_setup_cpu_s": setup, "arrays_equal": not bad, "differing_arrays": bad}
     print(json.dumps(out))
     sys.stdout.flush()
