@@ -2,7 +2,10 @@
 
 Speed trick module (issue 20): the planner asks `robot_hits` ~2,500 times per sample, mostly with
 10-200 states, so NumPy's per-call cost dominates; `np.einsum` alone took a third of it. Measured
-saving: `python benchmarks/tables.py` (CPU-s per table sample, old vs new checker, same samples).
+(`python benchmarks/tables.py`, same samples, both checkers in one run, loaded 2-core machine):
+built-in objects, test samples 0-9: 3.94 -> 2.75 CPU-s per sample (1.43x; 1.2-1.8x per sample);
+the 16,364-face scan (`--scan`), samples 0-3: 3.04 -> 1.99 (1.53x). This module alone replays the
+checker calls of 4 samples 1.8x faster than `robot.robot_hits`.
 
 Why the answers are identical, not just close: every number a decision reads is computed with the
 same floating-point operations in the same order as in `robot`. ``np.einsum`` over three terms adds
