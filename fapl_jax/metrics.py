@@ -90,7 +90,7 @@ def paired_claims(summaries: dict, claims, metrics=("tsr", "pc_inv")) -> dict:
 
 
 def format_paired_claims(claims: dict) -> str:
-    """``paired_claims`` as text lines: tsr in points, 100/pc where it was compared."""
+    """``paired_claims`` as text lines: tsr (and executed) in points, 100/pc where compared."""
     def part(e, scale, fmt):
         if e["ci95"] is None:
             return f"{scale * e['mean_diff']:{fmt}} (both deterministic: no seed interval)"
@@ -101,5 +101,7 @@ def format_paired_claims(claims: dict) -> str:
     lines = ["Orderings (A - B, tsr in points, 95% interval over seeds; holds = interval above 0):"]
     for name, e in claims.items():
         row = f"  {name:16s} tsr {part(e['tsr'], 100, '+6.2f')}"
-        lines.append(row + (f"; 100/pc {part(e['pc_inv'], 1, '+.3f')}" if "pc_inv" in e else ""))
+        row += f"; 100/pc {part(e['pc_inv'], 1, '+.3f')}" if "pc_inv" in e else ""
+        lines.append(row + (f"; executed {part(e['executed'], 100, '+6.2f')}"
+                            if "executed" in e else ""))
     return "\n".join(lines)

@@ -316,9 +316,12 @@ def evaluate(args: argparse.Namespace) -> None:
     executed = _executed(args, rollouts, test)
     for name, column in (executed or {}).items():
         summaries[name]["executed"] = column
+        for seed, value in zip(summaries[name]["seeds"], column["per_seed"]):
+            seed["executed"] = value  # paired like tsr in the orderings
     corr = analysis.candidate_correlation(samples)
     claim = analysis.claim_vs_sp(summaries)
-    orderings = metrics.paired_claims(summaries, analysis.CLAIMS)
+    orderings = metrics.paired_claims(summaries, analysis.CLAIMS,
+                                      ("tsr", "pc_inv") + (("executed",) if executed else ()))
     n = int(len(test["index"]))
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
