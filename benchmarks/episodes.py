@@ -36,7 +36,7 @@ import numpy as np
 from fapl_jax.dqn import DQNConfig, make_train
 from fapl_jax.episode import batch_rollout
 from fapl_jax.heads import FMP2, gru_zero_carry
-from fapl_jax.policies import greedy_policy, q_from_module, random_exploration, uniform_rank
+from fapl_jax.policies import greedy_policy, q_from_module, random_exploration, trial_ranks
 from fapl_jax.policies import sorting_policy
 from fapl_jax.spec import EpisodeSpec
 
@@ -73,7 +73,7 @@ def engine(spec, policy, params):
 def engine_ranks(key, n: int, a: int) -> np.ndarray:
     """The uniform ranks [n, T] RE's engine draws (per-sample keys as batch_rollout splits)."""
     keys = jax.random.split(key, n)
-    ranks = jax.vmap(lambda k: jax.vmap(lambda t: uniform_rank(k, t, a))(jnp.arange(T)))(keys)
+    ranks = jax.vmap(lambda k: trial_ranks(k, T, a))(keys)
     return np.asarray(ranks)
 
 

@@ -11,7 +11,6 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from fapl_jax.episode import Policy
 
@@ -25,31 +24,13 @@ def _floor_nan(scores: Array) -> Array:
     return jnp.where(jnp.isnan(scores) | (scores == -jnp.inf), low, scores)
 
 
-_SHORT = 28  # rows up to this long: jnp.argmax; longer: max, then the least index at the max
-
-
-def first_argmax(x: Array) -> Array:
-    """``jnp.argmax`` over the last axis for scores without NaN (ties: lowest index) -> int32.
-
-    On XLA CPU argmax's (value, index) reduction costs 3-10 ns per element on rows of 32 or
-    more, while ``max`` runs near memory speed; so long rows take the max, then the least
-    index holding it (two fast reductions; measured 1.5-2.3x faster from 32 to 16384, and
-    1.8-4.7x slower at 16-25).
-    """
-    if x.shape[-1] <= _SHORT:
-        return jnp.argmax(x, axis=-1).astype(jnp.int32)
-    iota = jax.lax.broadcasted_iota(jnp.int32, x.shape, x.ndim - 1)
-    at_max = x == x.max(axis=-1, keepdims=True)
-    return jnp.min(jnp.where(at_max, iota, x.shape[-1]), axis=-1).astype(jnp.int32)
-
-
 def masked_argmax(scores: Array, tried: Array) -> Array:
     """argmax over untried actions (ties: lowest index). scores: [A] float, tried: [A] bool.
 
     NaN and -inf count as the lowest finite score, so a tried action is taken only when
     every action is tried. -> [] int32.
     """
-    return first_argmax(jnp.where(tried, -jnp.inf, _floor_nan(scores)))
+    return jnp.argmax(jnp.where(tried, -jnp.inf, _floor_nan(scores))).astype(jnp.int32)
 
 
 def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Array:
@@ -63,7 +44,7 @@ def masked_argmax_tiebreak(scores: Array, tiebreak: Array, tried: Array) -> Arra
     """
     masked = jnp.where(tried, -jnp.inf, _floor_nan(scores))
     best = (masked == masked.max()) & ~tried
-    return first_argmax(jnp.where(best, _floor_nan(tiebreak), -jnp.inf))
+    return masked_argmax(tiebreak, ~best)
 
 
 def random_untried(key: Array, tried: Array) -> Array:
@@ -74,43 +55,14 @@ def random_untried(key: Array, tried: Array) -> Array:
     return jax.random.categorical(key, jnp.where(tried, -jnp.inf, 0.0)).astype(jnp.int32)
 
 
-_RANK_STREAM = 0x52414E4B  # second threefry counter word of RE/LPRE's ranks ("RANK")
-_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+def trial_ranks(key: Array, num: int, num_actions: int) -> Array:
+    """RE/LPRE's draws of trials 0..num-1 of an episode: rank t uniform in [0, A - t).
 
-
-def threefry_block(key: Array, x0: Array, x1: Array) -> tuple[Array, Array]:
-    """Threefry-2x32 (20 rounds, Random123) of the counter pair (x0, x1) under key [2] uint32:
-    bit-identical to ``jax.extend.random.threefry_2x32(key, [x0, x1])`` (tested), written out
-    round by round. On CPU jax lowers threefry as a rolled loop of small kernels, which made it
-    RE's whole cost; unrolled, XLA fuses the rounds into one vectorized loop."""
-    k0, k1 = key[0], key[1]
-    ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
-    x0, x1 = x0 + ks[0], x1 + ks[1]
-    for i in range(5):
-        for r in _ROTATIONS[i % 2]:
-            x0 = x0 + x1
-            x1 = x0 ^ ((x1 << jnp.uint32(r)) | (x1 >> jnp.uint32(32 - r)))
-        x0 = x0 + ks[(i + 1) % 3]
-        x1 = x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
-    return x0, x1
-
-
-def uniform_rank(key: Array, t: Array, num_actions: int) -> Array:
-    """Trial t's draw of RE/LPRE: uniform in [0, A - t).
-
-    64 bits = one threefry-2x32 block of the episode key at counter (t, _RANK_STREAM)
-    (counter mode: trial t's bits do not depend on the others), reduced modulo n = A - t as
-    ``jax.random.randint`` does (hi * 2^32 + lo mod n in 32-bit steps): uniform up to a bias
-    below n / 2^64, for n <= 2^16 (beyond, the 32-bit products wrap, as in randint).
-    key: a raw uint32 [2] key or a typed key; t: [] int -> [] int32.
+    One ``jax.random.randint`` call; jax's counter-based threefry draws element t from the
+    key and t alone, so trial t's draw does not depend on ``num`` (tested). -> [num] int32.
     """
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    n = jnp.maximum(num_actions - t, 1).astype(jnp.uint32)
-    hi, lo = threefry_block(key.astype(jnp.uint32), jnp.asarray(t).astype(jnp.uint32),
-                            jnp.uint32(_RANK_STREAM))
-    mult = jax.lax.rem(jnp.uint32(1 << 16) % n * (jnp.uint32(1 << 16) % n), n)  # 2^32 mod n
-    return jax.lax.rem(hi % n * mult + lo % n, n).astype(jnp.int32)
+    high = jnp.maximum(num_actions - jnp.arange(num), 1)
+    return jax.random.randint(key, (num,), 0, high, jnp.int32)
 
 
 def nth_untried(tried: Array, rank: Array) -> Array:
@@ -119,11 +71,12 @@ def nth_untried(tried: Array, rank: Array) -> Array:
 
 
 def _nth_not_in(chosen: list[Array], rank: Array) -> Array:
-    """The ``rank``-th (0-based) action not in ``chosen`` (distinct ints), in index order.
+    """The ``rank``-th (0-based) action not in ``chosen`` (distinct ints), in index order:
+    ``nth_untried`` without an [A] mask, in O(len(chosen)^2).
 
     It is the least x with x = rank + #{c in chosen: c <= x}; iterating that map from rank
     climbs to it monotonically, stepping over at least one chosen action per change, so
-    len(chosen) rounds reach it (no sort: small sorts are slow under vmap on XLA CPU).
+    len(chosen) rounds reach it.
     """
     if not chosen:
         return rank
@@ -136,10 +89,9 @@ def _nth_not_in(chosen: list[Array], rank: Array) -> Array:
 
 def _random_order(key: Array, first: list[Array], num_actions: int, num_trials: int) -> Array:
     """``first`` then uniform draws without replacement: [num_trials] int32 (plan of RE/LPRE)."""
-    chosen = list(first)
+    chosen, ranks = list(first), trial_ranks(key, num_trials, num_actions)
     for t in range(len(first), num_trials):
-        rank = uniform_rank(key, jnp.int32(t), num_actions)
-        chosen.append(_nth_not_in(chosen, rank).astype(jnp.int32))
+        chosen.append(_nth_not_in(chosen, ranks[t]).astype(jnp.int32))
     return jnp.stack(chosen)
 
 
@@ -154,14 +106,14 @@ def _stateless(select_fn: Callable[..., Array], stochastic: bool,
 
 def _random_trial(key: Array, tried: Array) -> Array:
     """RE's draw given the tried mask: the uniform rank of trial t = #tried among untried."""
-    t = tried.sum().astype(jnp.int32)
-    return nth_untried(tried, uniform_rank(key, t, tried.shape[-1]))
+    a = tried.shape[-1]
+    return nth_untried(tried, trial_ranks(key, a, a)[tried.sum()])
 
 
 def random_exploration() -> Policy:
     """RE: uniform among untried actions at every trial.
 
-    One key per episode: trial t draws a uniform rank in [0, A - t) (``uniform_rank``) and
+    One key per episode: trial t draws a uniform rank in [0, A - t) (``trial_ranks``) and
     takes the untried action of that rank, so the T actions are a uniform ordered draw
     without replacement, made in O(T^2) by ``plan`` (no per-action random numbers).
     """
@@ -180,85 +132,26 @@ def learned_then_random() -> Policy:
 
     def plan(params, obs, key, num_trials):
         prior = obs["prior"]
-        top = first_argmax(_floor_nan(prior))
+        top = masked_argmax(prior, jnp.zeros(prior.shape, bool))
         return _random_order(key, [top], prior.shape[-1], num_trials)
 
     return _stateless(select, True, plan=plan, episode_key=True)
 
 
-def _argmax_rounds(scores: Array, num: int) -> Array:
-    """``num`` argmaxes, each winner then set to -inf: [num] int32 (scores [n], no NaN)."""
-    iota, actions = jnp.arange(scores.shape[-1]), []
+def top_indices(scores: Array, num: int) -> Array:
+    """SP's first ``num`` actions while every trial fails (Eq. 2 ``num`` times): argmax over
+    the untried, then mark it tried. Ties to the lowest index, NaN/-inf lowest.
+    scores [A], num <= A -> [num] int32."""
+    scores, iota, actions = _floor_nan(scores), jnp.arange(scores.shape[-1]), []
     for _ in range(num):
-        actions.append(first_argmax(scores))
+        actions.append(jnp.argmax(scores).astype(jnp.int32))
         scores = jnp.where(iota == actions[-1], -jnp.inf, scores)
     return jnp.stack(actions)
 
 
-def _block_size(n: int, num: int) -> int:
-    """Block length near sqrt(n / num): one dividing n within 2x of it if any (the closest,
-    ties to the shorter), else the power of two above it (the last block is then short)."""
-    target = np.sqrt(n / num)
-    divisors = [d for d in range(max(2, int(target / 2)), int(2 * target) + 1) if n % d == 0]
-    if divisors:
-        return min(divisors, key=lambda d: (round(abs(np.log(d / target)), 3), d))
-    return 1 << max(1, int(np.ceil(np.log2(target))))
-
-
-def _sorted(values: list[Array]) -> Array:
-    """Ascending [len(values)] of a few scalars (odd-even transposition: no sort op, which is
-    slow under vmap on XLA CPU)."""
-    v = list(values)
-    for i in range(len(v)):
-        for j in range(i % 2, len(v) - 1, 2):
-            v[j], v[j + 1] = jnp.minimum(v[j], v[j + 1]), jnp.maximum(v[j], v[j + 1])
-    return jnp.stack(v)
-
-
-def top_indices(scores: Array, num: int, clean: Callable[[Array], Array] = lambda x: x) -> Array:
-    """Indices [num] int32 of the ``num`` largest ``clean(scores)`` in decreasing order, equal
-    scores in index order: exactly ``num`` rounds of argmax-then-remove. scores [n], num <= n.
-
-    Long rows go by blocks of L contiguous scores (L near sqrt(n / num), `_block_size`): the
-    ``num`` best blocks by their maxima (ties to the lower block) hold every winner. A block
-    ranked above a winner's block has a maximum that outranks the winner (a higher score, or an
-    equal one at a lower index, as blocks are contiguous), so ``num`` of them would put ``num``
-    scores ahead of it. Both the block maxima and the num * L scores of the chosen blocks (in
-    index order) are then ranked the same way, recursively, down to rows of at most 28, where
-    argmax rounds are fast. One max pass over the row replaces num argmax passes. Where L does
-    not divide n, the last block is read as the row's last L scores and the chosen blocks'
-    scores go through argmax rounds (overlapping indices are harmless there: rounds pick by
-    value, then by least global index). ``clean`` (elementwise, e.g. NaN -> lowest) is applied
-    to every score read.
-    """
-    n = scores.shape[-1]
-    size = _block_size(n, num)
-    full = n // size
-    if n <= _SHORT or full + (n % size > 0) <= num:
-        return _argmax_rounds(clean(scores), num)
-    if n % size == 0:
-        x = scores.reshape(full, size)
-        blocks = _sorted(list(top_indices(clean(x).max(axis=-1), num)))   # in index order
-        pos = top_indices(clean(x[blocks]).ravel(), num)                    # ties by position
-        return (blocks[pos // size] * size + pos % size).astype(jnp.int32)
-    bmax = jnp.concatenate([clean(scores[:full * size]).reshape(full, size).max(axis=-1),
-                            clean(scores[full * size:]).max(keepdims=True)])
-    starts = jnp.minimum(top_indices(bmax, num) * size, n - size)
-    index = (starts[:, None] + jnp.arange(size)).ravel()                      # [num * size]
-    cand = clean(scores[index])
-    actions = []
-    for _ in range(num):
-        at_max = cand == cand.max()
-        actions.append(jnp.min(jnp.where(at_max, index, n)).astype(jnp.int32))
-        cand = jnp.where(index == actions[-1], -jnp.inf, cand)
-    return jnp.stack(actions)
-
-
 def _sp_plan(params, obs, key, num_trials):
-    """SP's T actions as ``select`` takes them: ties to the lowest index, NaN/-inf lowest
-    (`top_indices`; ``lax.top_k`` is not used: XLA CPU's top_k does not keep equal scores in
-    index order)."""
-    return top_indices(obs["prior"], num_trials, _floor_nan)
+    """SP's T actions as ``select`` takes them (`top_indices`)."""
+    return top_indices(obs["prior"], num_trials)
 
 
 def sorting_policy() -> Policy:

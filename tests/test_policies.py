@@ -229,11 +229,11 @@ def _np_rounds(x: np.ndarray, num: int) -> np.ndarray:
     return np.stack(out, 1)
 
 
-@pytest.mark.parametrize("n", [3, 64, 65, 100, 1000, 1001, 4099, 16384])
-@pytest.mark.parametrize("num", [1, 3, 5, 9])
+@pytest.mark.parametrize("n", [3, 65, 1000, 16384])
+@pytest.mark.parametrize("num", [1, 5, 9])
 def test_top_indices_is_exactly_argmax_rounds(n, num):
-    """Blocked top-k (SP's plan) = num argmax rounds: ties in index order (across block
-    borders too), NaN / -inf lowest, all-NaN rows, the short last block."""
+    """SP's plan = num argmax-then-remove rounds: ties in index order, NaN / -inf lowest,
+    all-NaN rows."""
     if num > n:
         pytest.skip("num <= n")
     rows = max(8, 2 ** 16 // n)
@@ -241,35 +241,23 @@ def test_top_indices_is_exactly_argmax_rounds(n, num):
     x[0] = np.nan                                   # all NaN: indices 0.. in order
     x[1] = 7.0                                      # all tied
     x[2, ::5] = np.nan
-    x[3, -3:] = 9.0                                 # the winners in the last (short) block
+    x[3, -3:] = 9.0                                 # the winners last
     x[4, :] = -np.inf
     x[4, n // 2] = 0.0
     x[5] = -0.0
-    x[6] = np.repeat(np.arange(-(-n // 16)), 16)[:n] * 0.5   # equal values spanning blocks
-    got = jax.jit(jax.vmap(lambda r: policies.top_indices(r, num, policies._floor_nan)))(x)
+    x[6] = np.repeat(np.arange(-(-n // 16)), 16)[:n] * 0.5   # runs of 16 equal values
+    got = jax.jit(jax.vmap(lambda r: policies.top_indices(r, num)))(x)
     chex.assert_type(got, jnp.int32)
     np.testing.assert_array_equal(np.asarray(got), _np_rounds(x, num))
 
 
-@pytest.mark.parametrize("n", [10, 64, 65, 1000])
-def test_first_argmax_matches_argmax(n):
-    x = np.round(np.random.default_rng(n).normal(size=(300, n)), 1).astype(np.float32)
-    x[0] = 1.0
-    x[1, :] = -np.inf
-    got = jax.jit(policies.first_argmax)(x)
-    chex.assert_type(got, jnp.int32)
-    np.testing.assert_array_equal(np.asarray(got), x.argmax(1))
-
-
-def test_threefry_block_is_jax_threefry_bit_for_bit():
-    """RE/LPRE's unrolled threefry = jax.extend.random.threefry_2x32 on (x0, x1) pairs."""
-    from jax.extend.random import threefry_2x32
-
-    rng = np.random.default_rng(0)
-    keys = rng.integers(0, 2 ** 32, (2048, 2), dtype=np.uint64).astype(np.uint32)
-    x0 = rng.integers(0, 2 ** 32, 2048, dtype=np.uint64).astype(np.uint32)
-    x1 = rng.integers(0, 2 ** 32, 2048, dtype=np.uint64).astype(np.uint32)
-    want = jax.vmap(lambda k, a, b: threefry_2x32(k, jnp.stack([a, b])))(keys, x0, x1)
-    got = jax.jit(jax.vmap(lambda k, a, b: jnp.stack(policies.threefry_block(k, a, b))))(keys, x0, x1)
-    chex.assert_type(got, jnp.uint32)
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+def test_trial_ranks_do_not_depend_on_how_many_are_drawn():
+    """RE/LPRE's select draws A ranks and reads rank t, the plan draws T: the same numbers
+    (jax's counter-based threefry); rank t lies in [0, A - t)."""
+    keys = jax.random.split(jax.random.PRNGKey(5), 64)
+    for a, t in ((25, 5), (1000, 9)):
+        full = jax.vmap(lambda k: policies.trial_ranks(k, a, a))(keys)
+        head = jax.vmap(lambda k: policies.trial_ranks(k, t, a))(keys)
+        chex.assert_type(head, jnp.int32)
+        np.testing.assert_array_equal(np.asarray(full)[:, :t], np.asarray(head))
+        assert (np.asarray(full) >= 0).all() and (np.asarray(full) < a - np.arange(a)).all()
