@@ -1,12 +1,13 @@
 """The ImageNet-scale classification path, measured: train + evaluate on synthetic 1000-class logits.
 
     python benchmarks/imagenet.py [--work DIR] [--seed S] [--skip-train] [--num-updates U]
+                                  [--untrained] [--baseline OTHER_CHECKOUT]
 
 Writes synthetic logits files (tasks/classification/synthetic.py: 4000 train, 2000 test,
 50,000 "val" x 1000 classes, top-1 ~70%, top-5 ~89%), runs the README's commands in child
 processes (`train.py --task classification --train-logits ...` with the defaults, then
 `evaluate.py --test-logits` on the 2000 test and the 50,000 val file) and reports each step's
-wall time and peak RSS (the child's ru_maxrss), the tsr table of the 50,000 file, and whether
+wall time, CPU seconds and peak RSS (the child's rusage), the tsr table of the 50,000 file, and whether
 SP == top-5 exactly. Last line: JSON.
 """
 
@@ -28,18 +29,19 @@ from tasks.classification import synthetic  # noqa: E402
 FILES = {"train": (4000, 0), "test": (2000, 1), "val50k": (50000, 2)}
 
 
-def run_child(cmd: list[str]) -> dict:
-    """Run ``cmd`` in a fresh process; wall seconds and its peak RSS in MiB (wait4 rusage)."""
+def run_child(cmd: list[str], root: Path = ROOT) -> dict:
+    """Run ``cmd`` in a fresh process in ``root``; wall seconds, CPU seconds (user + sys) and
+    its peak RSS in MiB (wait4 rusage)."""
     t0 = time.time()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=dict(os.environ, PYTHONPATH=str(root)))
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.time() - t0
     if os.waitstatus_to_exitcode(status) != 0:
         sys.exit(f"benchmark: {' '.join(cmd)} failed:\n{out[-3000:]}")
-    return {"wall_s": round(wall, 1), "peak_rss_mib": round(usage.ru_maxrss / 1024, 1),
-            "output": out}
+    return {"wall_s": round(wall, 1), "cpu_s": round(usage.ru_utime + usage.ru_stime, 1),
+            "peak_rss_mib": round(usage.ru_maxrss / 1024, 1), "output": out}
 
 
 def write_untrained(ckpt: Path, train_file: Path, num_seeds: int = 3) -> None:
@@ -72,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--untrained", action="store_true",
                    help="time evaluation only: WORK/ckpt holds FMP-2 at its SP start (same "
                         "shapes and compute as a trained one; no DQN run)")
+    p.add_argument("--baseline", help="another checkout of the project (e.g. `git worktree add "
+                   "DIR COMMIT`): its evaluate.py runs the same 50,000 file with the same "
+                   "checkpoints first, for a before/after in one run")
     p.add_argument("--num-updates", type=int, help="train.py --num-updates (default: the "
                    "task's default for 1000 labels); a shorter run still times the evaluation")
     args = p.parse_args(argv)
@@ -96,11 +101,16 @@ def main(argv: list[str] | None = None) -> int:
                                      "--test-logits", str(work / "test.npz"), "--out", str(ckpt),
                                      "--force"] + ([] if args.num_updates is None else
                                                    ["--num-updates", str(args.num_updates)]))
-    for name in ("test", "val50k"):
+    runs = [("test", ROOT), ("val50k", ROOT)]
+    if args.baseline:
+        runs.insert(1, ("val50k_baseline", Path(args.baseline).resolve()))
+    for name, root in runs:
+        data = name.removesuffix("_baseline")
         report[f"evaluate_{name}"] = run_child(
             [py, "evaluate.py", "--task", "classification", "--seed", str(args.seed),
-             "--checkpoints", str(ckpt), "--test-logits", str(work / f"{name}.npz"),
-             "--out", str(work / f"eval_{name}")])
+             "--checkpoints", str(ckpt.resolve()), "--test-logits",
+             str((work / f"{data}.npz").resolve()), "--out", str((work / f"eval_{name}").resolve())],
+            root)
         results = json.loads((work / f"eval_{name}" / "results.json").read_text())
         m = results["methods"]
         report[f"evaluate_{name}"]["tsr"] = {k: v["tsr"] for k, v in m.items()}
@@ -109,12 +119,16 @@ def main(argv: list[str] | None = None) -> int:
             round(m["SP"]["tsr"] * n) == round(results["pi0"]["top5"] * n))
         print(report[f"evaluate_{name}"]["output"])
     report["load_avg_end"] = os.getloadavg()
-    for step in ("train", "evaluate_test", "evaluate_val50k"):
+    for step in ("train", "evaluate_test", "evaluate_val50k_baseline", "evaluate_val50k"):
         if step in report:
             r = report[step]
-            print(f"{step}: {r['wall_s']} s, peak RSS {r['peak_rss_mib']} MiB")
+            print(f"{step}: {r['wall_s']} s wall, {r['cpu_s']} CPU-s, "
+                  f"peak RSS {r['peak_rss_mib']} MiB")
             r.pop("output")
     v = report["evaluate_val50k"]
+    if args.baseline:
+        same = v["tsr"] == report["evaluate_val50k_baseline"]["tsr"]
+        print(f"tsr of every method identical to the baseline's: {same}")
     print(f"50,000 x 1000 evaluate: {v['wall_s'] / 50:.2f} s per 1000 samples; "
           f"SP == top-5: {v['sp_equals_top5']}; FMP-2 - SP = "
           f"{100 * (v['tsr']['FMP-2'] - v['tsr']['SP']):+.2f} points")

@@ -7,6 +7,7 @@ pc_inv = mean over all samples of 100 / cost of the passing trial, 0 where none 
 
 from __future__ import annotations
 
+import functools
 from math import comb
 
 import jax
@@ -25,20 +26,36 @@ def episode_metrics(passed: Array, trials: Array, cost: Array) -> dict:
     return {"tsr": passed_f.mean(), "tns": tns, "pc_inv": pc_inv}
 
 
+BOOTSTRAP_CHUNK = 1 << 22  # resampled indices drawn at a time (16 MiB of int32)
+
+
 def bootstrap_interval(values: np.ndarray, key: Array, num_resamples: int = 2000,
                        level: float = 0.95) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean over the last axis.
 
     values: [N] or [S, N] (seeds x samples; each resample draws the same sample indices for
     every seed and averages over seeds too, so the interval covers the sample noise of the
-    seed-averaged metric).
+    seed-averaged metric: the mean of the seed means). The resamples are drawn
+    ``BOOTSTRAP_CHUNK // N`` at a time, so memory stays bounded at any N (50,000 samples x
+    2000 resamples at once held 4.4 GiB): chunk 0 from ``key`` (up to 2097 samples that is
+    every resample, drawn as one call would), chunk c > 0 from ``fold_in(key, c)``.
     """
-    values = jnp.atleast_2d(jnp.asarray(values, jnp.float32))
-    n = values.shape[-1]
-    idx = jax.random.randint(key, (num_resamples, n), 0, n)
-    means = values[:, idx].mean(axis=(0, 2))
+    per_sample = jnp.atleast_2d(jnp.asarray(values, jnp.float32)).mean(axis=0)   # [N]
+    n = per_sample.shape[0]
+    rows = max(1, min(num_resamples, BOOTSTRAP_CHUNK // n))
+    later = jnp.arange(1, -(-num_resamples // rows))
+    keys = jnp.concatenate([key[None], jax.vmap(lambda c: jax.random.fold_in(key, c))(later)])
+    means = _resample_means(per_sample, keys, rows).ravel()[:num_resamples]
     lo, hi = jnp.quantile(means, jnp.array([(1 - level) / 2, (1 + level) / 2]))
     return float(lo), float(hi)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _resample_means(per_sample: Array, keys: Array, rows: int) -> Array:
+    """Means of ``rows`` resamples (with replacement) of per_sample [N] per key: [C, rows]."""
+    n = per_sample.shape[0]
+    return jax.lax.map(lambda k: per_sample[jax.random.randint(k, (rows, n), 0, n)].mean(1),
+                       keys)
 
 
 def re_pass_probability(num_passing: np.ndarray, num_actions: int, max_trials: int) -> np.ndarray:
