@@ -14,16 +14,28 @@ from fapl_jax import sharding
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run_case(tmp_path, devices: int) -> dict:
+def _start_case(tmp_path, devices: int) -> tuple[subprocess.Popen, Path]:
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                XLA_FLAGS=" ".join(flags + [f"--xla_force_host_platform_device_count={devices}"]))
     out = tmp_path / f"case{devices}.npz"
-    r = subprocess.run([sys.executable, str(ROOT / "tests" / "sharding_case.py"), str(out)], env=env,
-                       capture_output=True, text=True, timeout=900, cwd=ROOT)
-    assert r.returncode == 0, r.stderr[-3000:]
-    with np.load(out) as z:
-        return {k: z[k] for k in z.files}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "sharding_case.py"), str(out)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT)
+    return proc, out
+
+
+def _run_cases(tmp_path, *device_counts: int) -> list[dict]:
+    """sharding_case.py once per device count, the processes side by side (each is mostly
+    single-threaded compiles): its arrays per run."""
+    started = [_start_case(tmp_path, d) for d in device_counts]
+    results = []
+    for proc, out in started:
+        _, stderr = proc.communicate(timeout=900)
+        assert proc.returncode == 0, stderr[-3000:]
+        with np.load(out) as z:
+            results.append({k: z[k] for k in z.files})
+    return results
 
 
 # Heads whose trained parameters are bit-identical on 1 and 2 devices. The others differ by
@@ -34,7 +46,7 @@ EXACT_PARAMS = {"classification-fmp2"}
 
 
 def test_two_host_devices_give_identical_training_and_evaluation(tmp_path):
-    one, two = _run_case(tmp_path, 1), _run_case(tmp_path, 2)
+    one, two = _run_cases(tmp_path, 1, 2)
     placed = {k: int(v) for k, v in two.items() if k.startswith("devices:")}     # resumed state too
     assert placed and all(v == 2 for v in placed.values()), placed        # really laid out on 2
     assert all(int(v) == 1 for k, v in one.items() if k.startswith("devices:"))
