@@ -58,8 +58,9 @@ def random_untried(key: Array, tried: Array) -> Array:
 def trial_ranks(key: Array, num: int, num_actions: int) -> Array:
     """RE/LPRE's draws of trials 0..num-1 of an episode: rank t uniform in [0, A - t).
 
-    One ``jax.random.randint`` call; jax's counter-based threefry draws element t from the
-    key and t alone, so trial t's draw does not depend on ``num`` (tested). -> [num] int32.
+    One ``jax.random.randint`` call; jax's counter-based threefry (``jax_threefry_partitionable``,
+    the default) draws element t from the key and t alone, so trial t's draw does not depend on
+    ``num`` (tested): RE's select (A draws) and plan (T draws) agree. -> [num] int32.
     """
     high = jnp.maximum(num_actions - jnp.arange(num), 1)
     return jax.random.randint(key, (num,), 0, high, jnp.int32)
