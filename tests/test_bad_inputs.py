@@ -451,7 +451,8 @@ def test_table_mismatch_is_refused_or_with_the_flag_a_warning(tmp_path, capsys):
 
     _setup(tmp_path)
     args = argparse.Namespace(tables=str(tmp_path / "tables"), checkpoints=str(
-        DATA / "reorientation" / "checkpoints"), case=None, plot=None, allow_table_mismatch=False)
+        DATA / "reorientation" / "checkpoints"), case=None, plot=None, allow_table_mismatch=False,
+        labels="kinematic", physics=None)
     with pytest.raises(UserError, match="not the table"):
         cli.check_evaluate_args(args)
     args.allow_table_mismatch = True
