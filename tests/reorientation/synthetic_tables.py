@@ -6,12 +6,12 @@ learn it; costs grow with the distance travelled.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 
 import numpy as np
 
+from fapl_jax.artifacts import file_sha256
 from tasks.reorientation.selfassess import tables
 from tasks.reorientation.selfassess.objects import OBJECT_NAMES, get_objects, object_set_hash
 
@@ -57,8 +57,7 @@ def write_folder(folder: str, n_train: int = 48, n_test: int = 16, seed: int = 0
     for i, (split, n) in enumerate((("train", n_train), ("test", n_test))):
         path = os.path.join(folder, f"{split}.npz")
         tables.save_table(path, make_table(seed + i, n))
-        with open(path, "rb") as f:
-            splits[split] = {"sha256": hashlib.sha256(f.read()).hexdigest(), "num_samples": n}
+        splits[split] = {"sha256": file_sha256(path), "num_samples": n}
     manifest = {"splits": splits, "object_names": list(OBJECT_NAMES),
                 "object_set_hash": object_set_hash(get_objects()),
                 "objects_source": "built-in (tasks/reorientation/objects.py)", "synthetic": True}
@@ -83,12 +82,8 @@ def write_outcomes(folder: str, tables_dir: str, seed: int = 0, fail: float = 0.
                   "reason": np.where(success, 0, 1).astype(np.int8)}
         path = os.path.join(folder, f"{split}.outcomes.npz")
         np.savez_compressed(path, **arrays)
-        splits[split] = {"sha256": _sha(path), "tables_sha256": {name: _sha(os.path.join(tables_dir, name))}}
+        splits[split] = {"sha256": file_sha256(path),
+                         "tables_sha256": {name: file_sha256(os.path.join(tables_dir, name))}}
     with open(os.path.join(folder, "manifest.json"), "w") as f:
         json.dump({"schema": "fapl-jax/reorientation-physics/1", "splits": splits, "synthetic": True}, f)
     return folder
-
-
-def _sha(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()

@@ -10,7 +10,6 @@ starts from a reset model). `summarize` builds the JSON report.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -21,18 +20,11 @@ import numpy as np
 from fapl_jax.errors import UserError
 
 from . import scene as sc
+from .labels import sha256  # noqa: F401 (batch.sha256: one hash for outcomes and their inputs)
 from .run import REASONS, PlanInput
 
 OUTCOMES_SCHEMA = "fapl-jax/reorientation-physics/1"
 PALM_TIGHT = 0.001          # m: a planned palm-object clearance below this at a grasp is "tight"
-
-
-def sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def load_inputs(tables: str, split: str, objects_dir: str | None = None, allow_other_geometry: bool = False) -> dict:

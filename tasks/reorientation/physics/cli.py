@@ -18,6 +18,7 @@ Needs the ``[sim]`` extra (mujoco); the outcomes do not depend on ``--workers``.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import platform
 import sys
@@ -110,7 +111,7 @@ def run(a, argv) -> dict:
     t0, c0 = time.time(), time.process_time()
     if a.outcomes:  # the long case (a whole split): resumable chunk by chunk
         header = {"split": a.split, "tables_sha256": inp["sha256"], "settings": st.to_dict(),
-                  "plans": batch.hashlib.sha256(chosen.astype(np.int64).tobytes()).hexdigest()}
+                  "plans": hashlib.sha256(chosen.astype(np.int64).tobytes()).hexdigest()}
         outcomes = batch.execute_resumable(inp, chosen, st, a.workers, _progress_path(a), header)
     else:
         outcomes = batch.execute_plans(inp, chosen, st, a.workers)

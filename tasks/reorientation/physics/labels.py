@@ -55,9 +55,13 @@ def relabel(table: dict, labels: np.ndarray) -> dict:
     return out
 
 
-def _sha(path: str) -> str:
+def sha256(path: str) -> str:
+    """Hex sha256 of a file, read in 1 MiB chunks."""
+    h = hashlib.sha256()
     with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def load_outcomes(folder: str, split: str, tables: str) -> dict:
@@ -72,11 +76,11 @@ def load_outcomes(folder: str, split: str, tables: str) -> dict:
             entry = json.load(f)["splits"][split]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise UserError(f"{mpath}: no valid entry for split {split!r} ({type(e).__name__}); {fix}") from None
-    if _sha(path) != entry.get("sha256"):
+    if sha256(path) != entry.get("sha256"):
         raise UserError(f"{path}: sha256 does not match {mpath}; {fix}")
     for name, want in (entry.get("tables_sha256") or {}).items():
         have = os.path.join(tables, name)
-        if not os.path.isfile(have) or _sha(have) != want:
+        if not os.path.isfile(have) or sha256(have) != want:
             raise UserError(f"--physics {folder}: the {split} outcomes were computed on another {name} than "
                             f"{tables} holds (sha256 {want[:12]}); {fix}")
     try:
@@ -95,10 +99,14 @@ def executed_rate(table: dict, outcomes: dict, chosen: np.ndarray) -> float:
     """Table III's *executed* column: the fraction of the table's samples whose passing choice
     also succeeded in MuJoCo. ``chosen [N] int``: the candidate each sample's episode ended on
     with a pass (-1 where the policy found no passing candidate within its trials)."""
+    return _executed_rate(table, physics_labels(table, outcomes), chosen)
+
+
+def _executed_rate(table: dict, lab: np.ndarray, chosen: np.ndarray) -> float:
+    """`executed_rate` with the physics labels ``lab [N, 25]`` already made."""
     chosen = np.asarray(chosen)
     if chosen.shape != (len(table["index"]),):
         raise ValueError(f"chosen is {list(chosen.shape)}, expected [{len(table['index'])}]")
-    lab = physics_labels(table, outcomes)
     rows = np.flatnonzero(chosen >= 0)
     if np.any(~np.asarray(table["passed"])[rows, chosen[rows]]):
         raise ValueError("a chosen candidate did not pass the kinematic self-assessment")
@@ -114,5 +122,6 @@ def executed_column(rollout: dict, table: dict, outcomes: dict) -> dict:
     trials = np.asarray(rollout["trials"])
     actions = np.asarray(rollout["actions"])
     last = np.take_along_axis(actions, np.maximum(trials - 1, 0)[..., None], axis=-1)[..., 0]
-    per_seed = [executed_rate(table, outcomes, np.where(p, a, -1)) for p, a in zip(passed, last)]
+    lab = physics_labels(table, outcomes)
+    per_seed = [_executed_rate(table, lab, np.where(p, a, -1)) for p, a in zip(passed, last)]
     return {"mean": float(np.mean(per_seed)), "per_seed": per_seed}
