@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from arm_states import random_configs
 from tasks.reorientation.selfassess import robot as rb
 from tasks.reorientation.selfassess import workcell as wc
 from tasks.reorientation.selfassess.kinematics import fk_frames, ik
@@ -57,16 +58,8 @@ def test_box_box_separating_axes_match_fcl():
 
 
 def _random_configs(n: int, seed: int) -> np.ndarray:
-    """Random joint vectors, half of them near the obstacles (IK of flange poses in the workspace)."""
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(-np.pi, np.pi, (n, 6))
-    T = np.tile(np.eye(4), (n, 1, 1))
-    T[:, :3, :3] = Rotation.random(n, random_state=seed).as_matrix()
-    T[:, :3, 3] = rng.uniform([-0.85, -0.65, 0.0], [-0.15, 0.6, 0.45], (n, 3))
-    qi, ok = ik(T)
-    pick = ok.any(1)
-    q[: pick.sum()] = qi[pick, np.argmax(ok[pick], axis=1)]
-    return q
+    """Random joint vectors, every IK-solvable one of them near the obstacles."""
+    return random_configs(n, seed)
 
 
 def test_numpy_robot_model_agrees_with_fcl_on_random_configurations():

@@ -6,23 +6,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from arm_states import random_configs
 from tasks.reorientation.selfassess import fastcheck as fc
 from tasks.reorientation.selfassess import robot as rb
 from tasks.reorientation.selfassess import workcell as wc
-from tasks.reorientation.selfassess.kinematics import fk_frames, ik
+from tasks.reorientation.selfassess.kinematics import fk_frames
 
 
 def _configs(n: int, seed: int) -> np.ndarray:
     """Random joint vectors, half of them IK solutions for flange poses in the workspace."""
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(-np.pi, np.pi, (n, 6))
-    T = np.tile(np.eye(4), (n, 1, 1))
-    T[:, :3, :3] = Rotation.random(n, random_state=seed).as_matrix()
-    T[:, :3, 3] = rng.uniform([-0.85, -0.65, 0.0], [-0.15, 0.6, 0.45], (n, 3))
-    qi, ok = ik(T)
-    pick = np.flatnonzero(ok.any(1))[: n // 2]
-    q[: len(pick)] = qi[pick, np.argmax(ok[pick], axis=1)]
-    return q
+    return random_configs(n, seed, max_ik=n // 2)
 
 
 @pytest.mark.parametrize("B", [1, 3, 64, 2000])
