@@ -22,7 +22,8 @@ from fapl_jax.errors import UserError
 from fapl_jax import progress
 from fapl_jax.curves import CurveLog
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
-from tasks.localization.heads import fa_checkpoint as _fa_checkpoint, load_head  # noqa: F401 (cli.load_head)
+from tasks.localization.heads import (fa_checkpoint as _fa_checkpoint, load_head,  # noqa: F401
+                                     trained_by)  # (load_head: cli.load_head)
 
 TASK = "localization"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
@@ -223,6 +224,8 @@ def train(args: argparse.Namespace) -> None:
     run_path = out / "manifest.json"
     previous = json.loads(run_path.read_text()).get("heads", {}) if run_path.is_file() else {}
     heads = {h: v for h, v in previous.items() if _fa_checkpoint(out, *_split_head(h)).is_file()}
+    for h, v in heads.items():
+        v.setdefault("trained_by", trained_by(_fa_checkpoint(out, *_split_head(h))))
     curve_log = CurveLog(out)  # curves.csv/png of the heads trained in this run
     for k in ks:
         for i, method in enumerate(methods):
@@ -238,6 +241,8 @@ def train(args: argparse.Namespace) -> None:
             heads[f"k{k}/{method}"] = {"file": _fa_checkpoint(out, k, method).name,
                                        "sha256": sha, "train_seconds": round(seconds, 1),
                                        "num_seeds": args.seeds, "dqn": dataclasses.asdict(cfg),
+                                       "trained_by": {"command": manifest["command"],
+                                                      "code_version": manifest["code_version"]},
                                        **stats}
             print(f"{method} k={k}: {seconds:.0f} s, collect success "
                   f"{stats['first_collect_success']} -> {stats['final_collect_success']}")

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import json
+
 import jax
+from flax import serialization
 
 from fapl_jax import artifacts
 from tasks.localization import task
@@ -28,3 +31,10 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     params, head = artifacts.load_checkpoint(path, template, TASK)
     artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
     return qf, params
+
+
+def trained_by(path: Path) -> dict:
+    """{command, code_version} of the run that trained the checkpoint at ``path`` (from the
+    manifest inside it), so a run manifest that keeps heads of earlier runs still names them."""
+    manifest = json.loads(serialization.msgpack_restore(path.read_bytes())["manifest"])
+    return {"command": manifest.get("command"), "code_version": manifest.get("code_version")}
