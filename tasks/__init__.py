@@ -11,8 +11,8 @@ import sys
 import threading
 from pathlib import Path
 
-from fapl_jax.cli_checks import OneLineParser, show_defaults
 from fapl_jax.errors import UserError
+from tasks.commands.checks import OneLineParser, show_defaults
 
 TASKS = {
     "classification": "tasks.classification.cli",
@@ -82,7 +82,8 @@ def _parser(kind: str, doc: str, seed_help: str, with_task: bool) -> argparse.Ar
 
 def _check(kind: str, cli, args: argparse.Namespace) -> None:
     """Every flag and path, before any compute (one-line UserError on the first problem)."""
-    from fapl_jax import cli_checks as cc
+    from tasks.commands import checks as cc
+    from tasks.commands import memory_fit
 
     for flag in ("seeds", "num_updates", "pi0_epochs", "eval_seeds", "eval_batch"):
         cc.at_least(f"--{flag.replace('_', '-')}", getattr(args, flag, None), 1)
@@ -99,10 +100,10 @@ def _check(kind: str, cli, args: argparse.Namespace) -> None:
         cc.output_dir("--plot", args.plot, args.force)
     if kind == "train":
         cc.complete_run("--out", args.out, args.force)
-        cc.training_fits(args, _dqn_defaults(cli))
+        memory_fit.training_fits(args, _dqn_defaults(cli))
     else:
         cc.checkpoint_dir(args.checkpoints, args.task)
-        cc.evaluation_fits(args)
+        memory_fit.evaluation_fits(args)
     hook = getattr(cli, f"check_{kind}_args", None)
     if hook is not None:
         hook(args)
@@ -120,11 +121,11 @@ def _train_staged(cli, args: argparse.Namespace) -> None:
     """Build the run beside --out and swap it in at the end: an interrupted or failed run
     leaves the previous one intact (and its partial work for the next attempt). The staging
     folder is locked for the whole run: a second run into the same --out is refused."""
-    from fapl_jax import artifacts, cli_checks
+    from tasks.commands import checks, staging
 
     out = args.final_out = args.out
-    recheck = lambda: cli_checks.complete_run("--out", out, args.force)  # noqa: E731
-    with artifacts.staged_folder(out, "--out", recheck) as work:
+    recheck = lambda: checks.complete_run("--out", out, args.force)  # noqa: E731
+    with staging.staged_folder(out, "--out", recheck) as work:
         args.out = str(work)
         _guarded(args.task, "training", cli.train, args)
     print(f"finished: the run is now in {out}")
@@ -201,7 +202,7 @@ def _sizing_hint(kind: str, what: str, args: argparse.Namespace | None) -> str:
 
 def _kept(kind: str, args: argparse.Namespace | None) -> str:
     """What a stopped or failed training run kept, and how to go on."""
-    from fapl_jax.artifacts import staging_dir
+    from tasks.commands.staging import staging_dir
 
     out = getattr(args, "final_out", None)
     if kind != "train" or out is None:

@@ -23,7 +23,7 @@ TASK_ORDER = ("classification", "reorientation", "localization")
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    from fapl_jax.cli_checks import OneLineParser
+    from tasks.commands.checks import OneLineParser
 
     p = OneLineParser(prog="evaluate.py --task all", description=__doc__.strip().splitlines()[0])
     p.add_argument("--task", required=True, choices=["all"])
@@ -46,11 +46,11 @@ def _task_argv(name: str, seed: int, force: bool, out: Path) -> list[str]:
 def check_all(args: argparse.Namespace, out: Path) -> None:
     """--out, then every task's command exactly as it will run: all checks pass before any
     task runs or anything is written (one-line UserError otherwise)."""
-    from fapl_jax import cli_checks
+    from tasks.commands import checks
     from tasks import check_command
 
-    cli_checks.seed("--seed", args.seed)
-    cli_checks.output_dir("--out", out, args.force)
+    checks.seed("--seed", args.seed)
+    checks.output_dir("--out", out, args.force)
     for name in TASK_ORDER:
         check_command("evaluate", _task_argv(name, args.seed, args.force, out))
 

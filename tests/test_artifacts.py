@@ -1,4 +1,5 @@
-"""Atomic writes, manifests and msgpack checkpoints with one-line load errors."""
+"""Atomic writes, manifests and msgpack checkpoints with one-line load errors; the commands'
+run folders (tasks.commands.run_folder, tasks.commands.staging)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from flax import serialization
 
 from fapl_jax import artifacts
 from fapl_jax.errors import UserError
+from tasks.commands import run_folder, staging
 
 PARAMS = {"dense": {"kernel": np.arange(6, dtype=np.float32).reshape(2, 3),
                     "bias": np.zeros(3, np.float32)},
@@ -120,7 +122,10 @@ def test_load_with_other_shapes_is_a_user_error(saved, change):
 def test_load_missing_file_is_a_user_error(tmp_path):
     path = tmp_path / "nope.msgpack"
     with pytest.raises(UserError) as exc:
-        artifacts.load_checkpoint(path, PARAMS, "classification")
+        artifacts.load_checkpoint(path, PARAMS, "classification", hint="make it first")
+    _assert_one_line_naming(exc, path, "not found: make it first")
+    with pytest.raises(UserError) as exc:  # a run folder's checkpoint: the rebuild command
+        run_folder.load_run_checkpoint(path, PARAMS, "classification")
     _assert_one_line_naming(exc, path, "not found", "train.py --task classification")
 
 
@@ -150,14 +155,14 @@ def test_verify_files(tmp_path):
     artifacts.atomic_write_bytes(b, b"beta")
     hashes = {"a.bin": artifacts.file_sha256(a), "b.bin": artifacts.file_sha256(b)}
     assert hashes["a.bin"] == hashlib.sha256(b"alpha").hexdigest()
-    artifacts.verify_files(tmp_path, hashes, "rebuild it")  # no error
+    run_folder.verify_files(tmp_path, hashes, "rebuild it")  # no error
     b.write_bytes(b"BETA")
     with pytest.raises(UserError) as exc:
-        artifacts.verify_files(tmp_path, hashes, "rebuild it")
+        run_folder.verify_files(tmp_path, hashes, "rebuild it")
     _assert_one_line_naming(exc, b, "sha256", "rebuild it")
     a.unlink()
     with pytest.raises(UserError) as exc:
-        artifacts.verify_files(tmp_path, hashes, "rebuild it")
+        run_folder.verify_files(tmp_path, hashes, "rebuild it")
     _assert_one_line_naming(exc, a, "missing")
 
 
@@ -181,21 +186,21 @@ def _run_folder(folder, task="classification"):
 def test_run_manifest_of_another_task_names_both_tasks(tmp_path):
     folder = _run_folder(tmp_path, "reorientation")
     with pytest.raises(UserError) as exc:
-        artifacts.read_run_manifest(folder, "classification", ())
+        run_folder.read_run_manifest(folder, "classification", ())
     assert str(exc.value) == (f"{folder} holds a reorientation checkpoint; --task "
                               "classification needs one made by train.py --task classification")
 
 
 def test_run_manifest_of_a_missing_folder_says_missing(tmp_path):
     with pytest.raises(UserError) as exc:
-        artifacts.read_run_manifest(tmp_path / "gone", "classification", ())
+        run_folder.read_run_manifest(tmp_path / "gone", "classification", ())
     _assert_one_line_naming(exc, tmp_path / "gone", "missing")
 
 
 def test_staged_folder_swaps_in_a_finished_run(tmp_path):
     out = _run_folder(tmp_path / "run")
     old_inode = (out / "pi0.msgpack").stat().st_ino
-    with artifacts.staged_folder(out) as work:
+    with staging.staged_folder(out) as work:
         assert work == tmp_path / ".run.partial"
         assert (work / "pi0.msgpack").stat().st_ino == old_inode  # linked, not copied
         artifacts.atomic_write_bytes(work / "fmp2.msgpack", b"new")
@@ -209,12 +214,12 @@ def test_staged_folder_keeps_the_old_run_when_interrupted(tmp_path):
     out = _run_folder(tmp_path / "run")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     with pytest.raises(KeyboardInterrupt):
-        with artifacts.staged_folder(out) as work:
+        with staging.staged_folder(out) as work:
             artifacts.atomic_write_bytes(work / "pi0.msgpack", b"half-trained")
             raise KeyboardInterrupt
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert (work / "pi0.msgpack").read_bytes() == b"half-trained"  # kept for the rerun
-    with artifacts.staged_folder(out) as again:
+    with staging.staged_folder(out) as again:
         assert again == work and (again / "pi0.msgpack").read_bytes() == b"half-trained"
     assert (out / "pi0.msgpack").read_bytes() == b"half-trained"
     assert not work.exists()
@@ -222,7 +227,7 @@ def test_staged_folder_keeps_the_old_run_when_interrupted(tmp_path):
 
 def test_staged_folder_into_a_new_path(tmp_path):
     out = tmp_path / "a" / "new"
-    with artifacts.staged_folder(out) as work:
+    with staging.staged_folder(out) as work:
         artifacts.atomic_write_json(work / "manifest.json", {"task": "x"})
     assert json.loads((out / "manifest.json").read_text()) == {"task": "x"}
     assert os.listdir(tmp_path / "a") == ["new"]
@@ -232,7 +237,7 @@ def test_swap_in_without_renameat2(tmp_path, monkeypatch):
     out, work = _run_folder(tmp_path / "run"), tmp_path / "w"
     work.mkdir()
     (work / "x").write_text("new")
-    monkeypatch.setattr(artifacts, "_exchange", lambda a, b: False)
-    artifacts.swap_in(work, out)
+    monkeypatch.setattr(staging, "_exchange", lambda a, b: False)
+    staging.swap_in(work, out)
     assert [p.name for p in out.iterdir()] == ["x"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]

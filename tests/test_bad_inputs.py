@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from fapl_jax import cli_checks
 from fapl_jax.errors import UserError
+from tasks.commands import checks
 from tests.conftest import ROOT
 
 DATA = ROOT / "data"
@@ -343,14 +343,14 @@ def test_shipped_data_untouched(results):
 
 # ------------------------------------------------------- one writer per output folder
 
-HOLD = ("import sys, time\nfrom fapl_jax.run_lock import hold\n"
+HOLD = ("import sys, time\nfrom tasks.commands.run_lock import hold\n"
         "with hold(sys.argv[1], '--out', sys.argv[2]):\n"
         "    print('held', flush=True)\n    time.sleep(120)\n")
 
 
 def _holder(tmp: Path, out: Path) -> subprocess.Popen:
     """A real process holding the lock of ``out``'s staging folder (as a running train.py)."""
-    from fapl_jax.artifacts import staging_dir
+    from tasks.commands.staging import staging_dir
 
     proc = subprocess.Popen([sys.executable, "-c", HOLD, str(staging_dir(out)), str(out)],
                             cwd=tmp, env=_env(tmp), stdout=subprocess.PIPE, text=True)
@@ -410,24 +410,24 @@ def test_a_full_disk_is_one_line_exit_3_and_leaves_nothing_half_written(tmp_path
 # ----------------------------------------------------------------- the checks themselves
 
 def test_output_dir_accepts_new_nested_folder_without_creating_it(tmp_path):
-    path = cli_checks.output_dir("--out", tmp_path / "a" / "b")
+    path = checks.output_dir("--out", tmp_path / "a" / "b")
     assert path == tmp_path / "a" / "b" and not (tmp_path / "a").exists()
     assert os.listdir(tmp_path) == []  # the write probe is gone
 
 
 def test_output_dir_inside_shipped_data_needs_force():
     with pytest.raises(UserError, match="--force"):
-        cli_checks.output_dir("--out", DATA / "new")
-    assert cli_checks.output_dir("--out", DATA / "new", force=True) == DATA / "new"
+        checks.output_dir("--out", DATA / "new")
+    assert checks.output_dir("--out", DATA / "new", force=True) == DATA / "new"
     assert not (DATA / "new").exists()
 
 
 def test_complete_run_needs_force(tmp_path):
-    cli_checks.complete_run("--out", tmp_path, force=False)  # empty folder: fine
+    checks.complete_run("--out", tmp_path, force=False)  # empty folder: fine
     (tmp_path / "manifest.json").write_text("{}")
     with pytest.raises(UserError, match="complete run"):
-        cli_checks.complete_run("--out", tmp_path, force=False)
-    cli_checks.complete_run("--out", tmp_path, force=True)
+        checks.complete_run("--out", tmp_path, force=False)
+    checks.complete_run("--out", tmp_path, force=True)
 
 
 def test_together_and_case_index():
@@ -435,13 +435,13 @@ def test_together_and_case_index():
         case, plot = 3, None
 
     with pytest.raises(UserError, match="--case and --plot go together"):
-        cli_checks.together(A, "--case", "--plot")
+        checks.together(A, "--case", "--plot")
     A.plot = "p"
-    cli_checks.together(A, "--case", "--plot")
-    cli_checks.case_index(0, 1, "x")
-    cli_checks.case_index(None, 0, "x")
+    checks.together(A, "--case", "--plot")
+    checks.case_index(0, 1, "x")
+    checks.case_index(None, 0, "x")
     with pytest.raises(UserError, match=r"--case -1: x hold 5 samples; use 0..4"):
-        cli_checks.case_index(-1, 5, "x")
+        checks.case_index(-1, 5, "x")
 
 
 def test_table_mismatch_is_refused_or_with_the_flag_a_warning(tmp_path, capsys):

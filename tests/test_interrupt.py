@@ -16,6 +16,7 @@ import pytest
 from flax import serialization
 
 from fapl_jax import artifacts
+from tasks.commands import run_folder
 from tests.conftest import ROOT
 
 FLAGS = ["--task", "classification", "--pi0-epochs", "1", "--seeds", "1"]
@@ -91,7 +92,7 @@ def test_ctrl_c_keeps_the_old_run_and_the_rerun_finishes(tmp_path):
                            text=True, timeout=900)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert not partial.exists()
-    manifest = artifacts.read_run_manifest(out, "classification", ("num_actions",))
+    manifest = run_folder.read_run_manifest(out, "classification", ("num_actions",))
     assert manifest["config"]["num_updates"] == 600
     assert _files(out)["fmp2.msgpack"] != before["fmp2.msgpack"]
     _valid_artifacts(out)

@@ -13,6 +13,7 @@ import pytest
 
 from fapl_jax import artifacts, policies
 from tasks.classification import cli, data, pi0, task
+from tasks.commands import run_folder
 from tests.conftest import ROOT, run_batch
 
 SHIPPED = ROOT / "data" / "classification"
@@ -41,7 +42,7 @@ def test_manifest_matches_the_code_defaults(manifest):
     assert drop(manifest["config"]) == drop(dataclasses.asdict(task.DEFAULT_DQN))
     assert manifest["command"].startswith("train.py --task classification")
     assert set(manifest["files"]) == {"fmp2.msgpack", "pi0.msgpack", "curves.csv", "curves.png"}
-    artifacts.verify_files(SHIPPED, manifest["files"], "rebuild")  # hashes match
+    run_folder.verify_files(SHIPPED, manifest["files"], "rebuild")  # hashes match
 
 
 def test_checkpoints_load_with_the_code_shapes(manifest):

@@ -13,6 +13,7 @@ import numpy as np
 from examples.ring import task
 from fapl_jax import artifacts, evaluation, training
 from fapl_jax.curves import CurveLog
+from tasks.commands import run_folder
 
 TASK = "examples.ring"
 ORDER = ["RE", "LPRE", "SP", "FMP-1", "FMP-2"]
@@ -60,13 +61,13 @@ def _load_heads(ckpt: Path, num_seeds: int, obs0: dict) -> dict:
     for name, make in task.HEADS.items():
         shapes = jax.eval_shape(jax.vmap(lambda k, make=make: make().init(k, obs0)), keys)
         template = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
-        heads[name] = artifacts.load_checkpoint(ckpt / f"{name}.msgpack", template, TASK)[0]
+        heads[name] = run_folder.load_run_checkpoint(ckpt / f"{name}.msgpack", template, TASK)[0]
     return heads
 
 
 def evaluate(args: argparse.Namespace) -> None:
     started, ckpt = time.time(), Path(args.checkpoints)
-    manifest = artifacts.read_run_manifest(ckpt, TASK, ("num_seeds",))
+    manifest = run_folder.read_run_manifest(ckpt, TASK, ("num_seeds",))
     spec, samples = task.episode_spec(), task.make_split("test")
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     heads = _load_heads(ckpt, int(manifest["num_seeds"]), obs0)

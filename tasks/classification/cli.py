@@ -13,6 +13,7 @@ import numpy as np
 from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
 from tasks.classification import data, pi0, task
+from tasks.commands import run_folder
 
 TASK = "classification"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "classification"
@@ -95,7 +96,7 @@ def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits)
     path = out / "pi0.msgpack"
     template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"]
     want = {"seed": seed, "config": dataclasses.asdict(cfg)}
-    found = None if retrain else artifacts.reusable_checkpoint(path, template, TASK, want)
+    found = None if retrain else run_folder.reusable_checkpoint(path, template, TASK, want)
     if found is not None:
         return found[0]
     started = time.time()
@@ -177,13 +178,13 @@ def train(args: argparse.Namespace) -> None:
 
 def _load_run(ckpt: Path, test_logits_path: str | None):
     """Test samples, FMP-2 params [S, ...] and the run manifest from a checkpoint folder."""
-    manifest = artifacts.read_run_manifest(ckpt, TASK, ("num_actions", "num_seeds", "source"))
+    manifest = run_folder.read_run_manifest(ckpt, TASK, ("num_actions", "num_seeds", "source"))
     try:
         num_actions, num_seeds = int(manifest["num_actions"]), int(manifest["num_seeds"])
         kind = manifest["source"]["kind"]
     except (ValueError, KeyError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
-                        f"rebuild with `{artifacts.rebuild_command(TASK, ckpt)}`")
+                        f"rebuild with `{run_folder.rebuild_command(TASK, ckpt)}`")
     if kind == "logits":
         if not test_logits_path:
             raise UserError(f"--checkpoints {ckpt} was trained from logits files: "
@@ -197,7 +198,7 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
                             "bundled digits: drop --test-logits or pass a logits-trained folder")
         splits = data.load_digits_splits()
         template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["test"][0][:1])["params"]
-        params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", template, TASK)
+        params0, _ = run_folder.load_run_checkpoint(ckpt / "pi0.msgpack", template, TASK)
         logits, labels = pi0.pi0_logits(params0, splits["test"][0]), splits["test"][1]
         split = "digits/test"
     if logits.shape[1] != num_actions:
@@ -208,9 +209,9 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
     shapes = jax.eval_shape(jax.vmap(lambda k: qf.init(k, obs0)),
                             jax.random.split(jax.random.PRNGKey(0), num_seeds))
     template = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
-    params, head = artifacts.load_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
+    params, head = run_folder.load_run_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
     if kind != "logits":
-        artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / "fmp2.msgpack", TASK)
+        run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / "fmp2.msgpack", TASK)
     return (logits, labels), params, manifest, split
 
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from fapl_jax import progress
+from tasks.commands import progress
 
 
 class DigitsCNN(nn.Module):

@@ -19,8 +19,8 @@ import numpy as np
 
 from fapl_jax import artifacts, dqn, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
-from fapl_jax import progress
 from fapl_jax.curves import CurveLog
+from tasks.commands import progress, run_folder
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 from tasks.localization.heads import (fa_checkpoint as _fa_checkpoint, load_head,  # noqa: F401
                                      trained_by)  # (load_head: cli.load_head)
@@ -145,7 +145,7 @@ def _num_test_samples(args, manifest: dict) -> int:
 
 def check_evaluate_args(args: argparse.Namespace) -> None:
     """--k among the trained heads, --case in range, --dsom present; before any compute."""
-    from fapl_jax import cli_checks
+    from tasks.commands import checks
 
     manifest = load_run(Path(args.checkpoints))
     size = int(manifest["config"]["data"]["size"])
@@ -159,11 +159,11 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
             raise UserError(f"--k {args.k}: no FA heads trained for k={untrained} in "
                             f"{args.checkpoints}; trained: {','.join(map(str, trained))} "
                             "(or --k all)")
-    cli_checks.together(args, "--case", "--plot")
+    checks.together(args, "--case", "--plot")
     if manifest["config"].get("dsom") and not args.dsom:
         raise UserError(f"--checkpoints {args.checkpoints} was trained on DSOM folders and has "
                         "no generated test sequences: evaluate with --dsom DIR")
-    cli_checks.case_index(args.case, _num_test_samples(args, manifest), "the test sequences")
+    checks.case_index(args.case, _num_test_samples(args, manifest), "the test sequences")
 
 
 # --------------------------------------------------------------------------------- train
@@ -296,7 +296,7 @@ def _split_head(name: str) -> tuple[int, str]:
 def load_run(ckpt: Path) -> dict:
     """The run manifest of a checkpoint folder, checked; one-line errors."""
     mpath = ckpt / "manifest.json"
-    rebuild = f"run `{artifacts.rebuild_command(TASK, ckpt)}` first"
+    rebuild = f"run `{run_folder.rebuild_command(TASK, ckpt)}` first"
     if not mpath.is_file():
         raise UserError(f"--checkpoints {ckpt}: no manifest.json; {rebuild}")
     try:

@@ -10,7 +10,7 @@ import json
 import jax
 from flax import serialization
 
-from fapl_jax import artifacts
+from tasks.commands import run_folder
 from tasks.localization import task
 
 TASK = "localization"
@@ -28,8 +28,8 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     template = jax.vmap(lambda key: qf.init(key, obs0))(
         jax.random.split(jax.random.PRNGKey(0), num_seeds))
     path = fa_checkpoint(ckpt, k, method)
-    params, head = artifacts.load_checkpoint(path, template, TASK)
-    artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
+    params, head = run_folder.load_run_checkpoint(path, template, TASK)
+    run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)
     return qf, params
 
 

@@ -10,7 +10,8 @@ import jax
 import numpy as np
 
 from fapl_jax import artifacts
-from fapl_jax.progress import host_progress
+from tasks.commands import run_folder
+from tasks.commands.progress import host_progress
 from tasks.localization import data, pi0
 
 TASK = "localization"
@@ -33,7 +34,7 @@ def top1_within_k(logits: np.ndarray, poses: np.ndarray, width: int) -> dict:
 
 def load_pi0(path: Path, ncfg: pi0.NetConfig, size: int) -> tuple[dict, dict]:
     template = pi0.init_pi0(jax.random.PRNGKey(0), ncfg, size)
-    return artifacts.load_checkpoint(path, template, TASK)
+    return run_folder.load_run_checkpoint(path, template, TASK)
 
 
 def _accuracies(params: dict, ncfg: pi0.NetConfig, splits: dict, dcfg: data.DataConfig) -> dict:

@@ -14,7 +14,8 @@ from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.episode import Policy
 from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
-from fapl_jax.progress import host_progress
+from tasks.commands import run_folder
+from tasks.commands.progress import host_progress
 from tasks.reorientation import learning, sp_sim, task
 from tasks.reorientation.physics import labels as physics
 
@@ -67,10 +68,10 @@ def _check_tables(folder: str, splits: tuple[str, ...]) -> dict:
     """--tables holds a manifest and the splits' files; returns the tables' manifest."""
     import json
 
-    from fapl_jax import cli_checks
+    from tasks.commands import checks
 
     fix = "generate them with python -m tasks.reorientation.generate (see its README)"
-    cli_checks.input_dir("--tables", folder, ("manifest.json",) +
+    checks.input_dir("--tables", folder, ("manifest.json",) +
                          tuple(f"{s}.npz" for s in splits), fix)
     try:
         manifest = json.loads((Path(folder) / "manifest.json").read_text())
@@ -120,12 +121,12 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
     import json
     import sys
 
-    from fapl_jax import cli_checks
+    from tasks.commands import checks
 
     entries = _check_tables(args.tables, ("test",))
     _check_labels(args, ("test",), physics_alone=True)
-    cli_checks.together(args, "--case", "--plot")
-    cli_checks.case_index(args.case, int(entries["test"].get("num_samples", 0)),
+    checks.together(args, "--case", "--plot")
+    checks.case_index(args.case, int(entries["test"].get("num_samples", 0)),
                           f"the test tables in {args.tables}")
     try:
         trained = json.loads((Path(args.checkpoints) / "manifest.json").read_text()).get(
@@ -154,7 +155,7 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
             "num_train": int(len(table["index"])), "c_ref": c_ref}
     if args.labels != "kinematic":  # kinematic runs predate the key: they stay reusable
         want["labels"] = args.labels
-    found = None if args.retrain_pi0 else artifacts.reusable_checkpoint(
+    found = None if args.retrain_pi0 else run_folder.reusable_checkpoint(
         path, learning.pi0_template(geo), TASK, want)
     if found is not None:
         return found
@@ -240,23 +241,24 @@ def oracle_policy() -> Policy:
 
 def _load_run(ckpt: Path, tables: str, relabel=lambda table: table):
     """(test table as stored, engine samples of ``relabel(test)``, FA params, manifest, c_ref)."""
-    manifest = artifacts.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
+    manifest = run_folder.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
     try:
         c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
     except (ValueError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
-                        f"rebuild with `{artifacts.rebuild_command(TASK, ckpt)}`")
+                        f"rebuild with `{run_folder.rebuild_command(TASK, ckpt)}`")
     test, tmanifest = learning.load_tables(tables, "test")
     geo = learning.load_geometry(tmanifest)
-    params0, _ = artifacts.load_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo), TASK)
+    params0, _ = run_folder.load_run_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo),
+                                                TASK)
     samples = learning.engine_samples(params0, geo, relabel(test))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     fa = {}
     for name, make in QFS.items():
         template = jax.vmap(lambda k, make=make: make().init(k, obs0))(keys)
-        fa[name], head = artifacts.load_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
-        artifacts.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / f"{name}.msgpack", TASK)
+        fa[name], head = run_folder.load_run_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
+        run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / f"{name}.msgpack", TASK)
     return test, samples, fa, manifest, c_ref
 
 

@@ -45,7 +45,7 @@ SPLIT_ID = {"train": 0, "test": 1}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from fapl_jax.cli_checks import OneLineParser, show_defaults
+    from tasks.commands.checks import OneLineParser, show_defaults
 
     p = OneLineParser(prog="python -m tasks.reorientation.generate", description=__doc__.split("\n\n")[0])
     p.add_argument("--split", choices=sorted(SPLIT_ID), required=True)
@@ -83,7 +83,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def check_args(a: argparse.Namespace) -> None:
     """Every flag and path before any planning (one-line UserError, exit 2)."""
-    from fapl_jax import cli_checks as cc
+    from tasks.commands import checks as cc
 
     for name in ("num_samples", "workers", "shard_size", "max_edge_checks"):
         cc.at_least(f"--{name.replace('_', '-')}", getattr(a, name), 1)
@@ -338,7 +338,7 @@ def main(argv=None) -> int:
         print(f"{len(existing_shards(a.out, num_shards))}/{num_shards} shards in {a.out}; not "
               "merging (rerun to resume, or pass --merge-partial)")
     elif not a.no_merge:
-        from fapl_jax.artifacts import staged_folder
+        from tasks.commands.staging import staged_folder
 
         final = a.final_dir
         try:

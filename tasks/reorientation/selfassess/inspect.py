@@ -160,7 +160,7 @@ def draw(t: dict, i: int, objects, png: str, cand: int | None) -> str:
 
 
 def main(argv=None) -> int:
-    from fapl_jax.cli_checks import OneLineParser, show_defaults
+    from tasks.commands.checks import OneLineParser, show_defaults
 
     p = OneLineParser(prog="python -m tasks.reorientation.inspect", description=__doc__.split("\n\n")[0])
     p.add_argument("--split", choices=["train", "test"], default="test")
@@ -181,13 +181,13 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         if a.png:
-            from fapl_jax import cli_checks
+            from tasks.commands import checks
             from fapl_jax.errors import UserError
 
             try:
                 for flag, path in (("--png", a.png), ("--animate", a.animate)):
                     if path:
-                        cli_checks.output_file(flag, path)
+                        checks.output_file(flag, path)
             except UserError as e:
                 raise ValueError(str(e)) from None
         t = load_table(a.file) if a.file else load_split(a.split, a.tables)[0]

@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     import sys
 
     from .tables import TableError, load_split
-    from fapl_jax.cli_checks import OneLineParser, show_defaults
+    from tasks.commands.checks import OneLineParser, show_defaults
 
     p = OneLineParser(prog="python -m tasks.reorientation.stats",
                                 description="Print each split's statistics (pass rates, neighbour "
