@@ -4,10 +4,10 @@
 
 Each device count runs in its own process (``XLA_FLAGS=--xla_force_host_platform_device_count``):
 the classification FMP-2 head with the task's DQN batch sizes on 450 synthetic 10-label
-samples, all seeds vmapped in one jitted ``make_train`` (via ``sharding.train_seeds``'s
-placement). The compile is timed apart; the rate is seeds * updates / the median of
-``--repeats`` runs. Host devices share the machine's cores, so the ratio measures how well XLA
-runs the two halves side by side, not extra hardware.
+samples, all seeds vmapped in one jitted ``make_train`` (keys laid out by ``sharding.shard``,
+samples by ``sharding.replicate``). The compile is timed apart; the rate is seeds * updates /
+the median of ``--repeats`` runs. Host devices share the machine's cores, so the ratio
+measures how well XLA runs the two halves side by side, not extra hardware.
 """
 
 from __future__ import annotations

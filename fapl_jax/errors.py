@@ -3,7 +3,7 @@
 Exit codes of train.py / evaluate.py (README "Reliability / exit codes"):
   0 done; 1 an unexpected failure (a bug: one line, the traceback in a log or with --debug);
   2 a bad flag, file or folder, or a folder another run is writing (:class:`UserError`);
-  3 a resource ran out at run time (disk, host or accelerator memory: :class:`ResourceError`);
+  3 a resource ran out at run time (disk, host or accelerator memory: :func:`resource_fault`);
   130 stopped by Ctrl-C (SIGINT), 143 stopped by SIGTERM: what was kept is said in one line.
 """
 
@@ -17,11 +17,6 @@ EXIT_BUG, EXIT_USER, EXIT_RESOURCE = 1, 2, 3
 
 class UserError(Exception):
     """Bad input from the user (a file, a flag, a shape). The CLIs print it as one line."""
-
-
-class ResourceError(Exception):
-    """A resource ran out while running (disk, memory); one line naming it and the flag that
-    sizes it. The CLIs print it and exit with EXIT_RESOURCE."""
 
 
 class Stopped(KeyboardInterrupt):

@@ -16,7 +16,7 @@ one device every function returns its input unchanged, so single-device runs are
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -45,18 +45,3 @@ def replicate(tree: Any, mesh: Mesh | None) -> Any:
     if mesh is None:
         return tree
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
-
-
-def place_seeds(keys: jax.Array, samples: Any) -> tuple[jax.Array, Any]:
-    """(keys [S] laid out over the devices, samples replicated) for a seed-vmapped ``jit``."""
-    mesh = mesh_for(int(keys.shape[0]))
-    return shard(keys, mesh), replicate(samples, mesh)
-
-
-def train_seeds(train: Callable, keys: jax.Array, samples: Any) -> Any:
-    """``jit(vmap(train, in_axes=(0, None)))(keys, samples)`` with the seeds over the devices.
-
-    keys: [S] PRNG keys (or [S, 2] raw); samples: shared by every seed. Returns what ``train``
-    returns with a leading seed axis [S] (laid out over the mesh).
-    """
-    return jax.jit(jax.vmap(train, in_axes=(0, None)))(*place_seeds(keys, samples))
