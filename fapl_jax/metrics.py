@@ -104,21 +104,3 @@ def paired_claims(summaries: dict, claims, metrics=("tsr", "pc_inv")) -> dict:
                              "ci95": ci, "holds": bool(ci is not None and ci[0] > 0)}
         out[f"{a} > {b}"] = entry
     return out
-
-
-def format_paired_claims(claims: dict) -> str:
-    """``paired_claims`` as text lines: tsr (and executed) in points, 100/pc where compared."""
-    def part(e, scale, fmt):
-        if e["ci95"] is None:
-            return f"{scale * e['mean_diff']:{fmt}} (both deterministic: no seed interval)"
-        lo, hi = e["ci95"]
-        return (f"{scale * e['mean_diff']:{fmt}} [{scale * lo:{fmt}}, {scale * hi:{fmt}}] "
-                f"{'holds' if e['holds'] else 'does not hold'}")
-
-    lines = ["Orderings (A - B, tsr in points, 95% interval over seeds; holds = interval above 0):"]
-    for name, e in claims.items():
-        row = f"  {name:16s} tsr {part(e['tsr'], 100, '+6.2f')}"
-        row += f"; 100/pc {part(e['pc_inv'], 1, '+.3f')}" if "pc_inv" in e else ""
-        lines.append(row + (f"; executed {part(e['executed'], 100, '+6.2f')}"
-                            if "executed" in e else ""))
-    return "\n".join(lines)

@@ -10,6 +10,7 @@ import pytest
 
 from fapl_jax import evaluation, metrics, policies
 from fapl_jax.spec import EpisodeSpec
+from tasks.commands import report
 from tests.conftest import table_samples
 
 
@@ -109,7 +110,7 @@ def test_run_methods_and_summaries():
     assert summ["SP"]["tsr"] == summ["SP2"]["tsr"] and summ["SP"]["tsr_ci"] == summ["SP2"]["tsr_ci"]
     expected_re = metrics.re_pass_probability(np.ones(n), a, 5).mean()
     assert abs(summ["RE"]["tsr"] - expected_re) < 4 * np.sqrt(0.625 * 0.375 / (3 * n))
-    table = evaluation.format_table(summ, ["RE", "SP"], paper={"SP": (89.05, 1.39)})
+    table = report.format_table(summ, ["RE", "SP"], paper={"SP": (89.05, 1.39)})
     assert "RE" in table and "SP" in table and "89.05" in table
     assert f"{100 * summ['SP']['tsr']:.2f}" in table
 
@@ -117,7 +118,7 @@ def test_run_methods_and_summaries():
 def test_format_table_keeps_columns_aligned_at_100_percent():
     s = {"A": {"tsr": 1.0, "tsr_ci": (1.0, 1.0), "tns": 1.0, "pc_inv": 3.0},
          "B": {"tsr": 0.5, "tsr_ci": (0.4, 0.6), "tns": float("nan"), "pc_inv": 1.0}}
-    lines = evaluation.format_table(s, ["A", "B"], with_pc=True).splitlines()
+    lines = report.format_table(s, ["A", "B"], with_pc=True).splitlines()
     assert len({len(line) for line in lines}) == 1, lines  # header, rule and rows line up
     assert "[100.00, 100.00]" in lines[2] and "nan" not in lines[3]
 

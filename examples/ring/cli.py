@@ -13,7 +13,7 @@ import numpy as np
 from examples.ring import task
 from fapl_jax import artifacts, evaluation, training
 from fapl_jax.curves import CurveLog
-from tasks.commands import run_folder
+from tasks.commands import report, run_folder
 
 TASK = "examples.ring"
 ORDER = ["RE", "LPRE", "SP", "FMP-1", "FMP-2"]
@@ -80,11 +80,11 @@ def evaluate(args: argparse.Namespace) -> None:
     summaries = evaluation.summarize_methods(
         evaluation.run_methods(spec, methods, samples, key_roll), key_boot)
     n = int(samples["assess"]["passed"].shape[0])
-    results = evaluation.results_document(
+    results = report.results_document(
         TASK, "test", n, spec, summaries, ORDER,
         artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds}, started,
                                 checkpoints=str(ckpt), trained_with=manifest))
     print(f"Ring task (examples/ring), test split: {n} samples, 24 actions, T={spec.max_trials}")
-    print(evaluation.format_table(summaries, ORDER))
+    print(report.format_table(summaries, ORDER))
     artifacts.atomic_write_json(Path(args.out) / "results.json", results)
     print(f"wrote {Path(args.out) / 'results.json'}")

@@ -13,7 +13,7 @@ import numpy as np
 from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
 from tasks.classification import data, pi0, task
-from tasks.commands import run_folder
+from tasks.commands import report, run_folder
 
 TASK = "classification"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "classification"
@@ -269,12 +269,12 @@ def evaluate(args: argparse.Namespace) -> None:
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
                                        trained_with=train_manifest)
-    results = evaluation.results_document(TASK, split, len(labels), spec, summaries, ORDER,
+    results = report.results_document(TASK, split, len(labels), spec, summaries, ORDER,
                                           manifest, pi0=pi0_stats)
     print(f"Sequential classification, {split}: {len(labels)} samples, {num_actions} actions, "
           f"T={spec.max_trials}; pi0 top-1 {pi0_stats['top1']:.4f}, "
           f"top-{spec.max_trials} {pi0_stats[f'top{spec.max_trials}']:.4f}")
-    print(evaluation.format_table(summaries, ORDER, paper=PAPER_TABLE_I))
+    print(report.format_table(summaries, ORDER, paper=PAPER_TABLE_I))
     print(f"RE analytic tsr (1 - C(A-1,T)/C(A,T)): {100 * summaries['RE']['tsr_analytic']:.2f}%")
     out = Path(args.out)
     artifacts.atomic_write_json(out / "results.json", results)

@@ -20,7 +20,7 @@ import numpy as np
 from fapl_jax import artifacts, dqn, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
-from tasks.commands import progress, run_folder
+from tasks.commands import progress, report, run_folder
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 from tasks.localization.heads import (fa_checkpoint as _fa_checkpoint, load_head,  # noqa: F401
                                      trained_by)  # (load_head: cli.load_head)
@@ -465,7 +465,7 @@ def evaluate(args: argparse.Namespace) -> None:
                                 "orderings": claims}
         printed.append(format_localization_table(k, per_seq, avg, names) + "\n" +
                        "averaged over the sequences: " +
-                       metrics.format_paired_claims(claims["average"]) + "\n" +
+                       report.format_paired_claims(claims["average"]) + "\n" +
                        "pi0 heat maps: " + "; ".join(
             f"{n} top-1-within-k {v['pi0']['top1_within_k']:.3f}, mass outside top-1 box "
             f"{v['pi0']['mass_outside_top1_box']:.3f}, 2nd mode >= peak/2 "

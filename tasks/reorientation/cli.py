@@ -14,7 +14,7 @@ from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.episode import Policy
 from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
-from tasks.commands import run_folder
+from tasks.commands import report, run_folder
 from tasks.commands.progress import host_progress
 from tasks.reorientation import learning, sp_sim, task
 from tasks.reorientation.physics import labels as physics
@@ -328,7 +328,7 @@ def evaluate(args: argparse.Namespace) -> None:
     manifest = artifacts.make_manifest(TASK, args.seed, {"eval_seeds": args.eval_seeds},
                                        started, checkpoints=str(ckpt),
                                        trained_with=train_manifest)
-    results = evaluation.results_document(
+    results = report.results_document(
         TASK, "test", n, spec, summaries, order, manifest,
         pi0={"top1_pass": learning.pi0_top1_pass(samples)}, correlation=corr,
         claim_fmp_beat_sp=claim, orderings=orderings, sp_sim_bandwidth=bandwidth, c_ref=c_ref,
@@ -337,12 +337,12 @@ def evaluate(args: argparse.Namespace) -> None:
     print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
           f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
           f"{num_seeds} training seeds")
-    print(evaluation.format_table(summaries, order, paper=PAPER_TABLE_III, with_pc=True))
+    print(report.format_table(summaries, order, paper=PAPER_TABLE_III, with_pc=True))
     if executed:
         print("executed in MuJoCo (passing choice also succeeds), % of test samples: " +
               ", ".join(f"{m} {100 * executed[m]['mean']:.2f}" for m in order))
     print(analysis.format_claim(claim))
-    print(metrics.format_paired_claims(orderings))
+    print(report.format_paired_claims(orderings))
     print(analysis.format_correlation(corr))
     out = Path(args.out)
     artifacts.atomic_write_json(out / "results.json", results)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from fapl_jax import metrics
+from tasks.commands import report
 from tasks.localization import cli
 
 
@@ -43,7 +44,7 @@ def test_orderings_pair_seeds_and_say_which_hold():
     assert s2["mean_diff"] == pytest.approx(0.0, abs=1e-12) and not s2["holds"]
     assert avg["mean_diff"] == pytest.approx(0.1) and avg["holds"]
     assert "pc_inv" not in out["average"]["FMP-1 > SP"]
-    text = metrics.format_paired_claims(out["average"])
+    text = report.format_paired_claims(out["average"])
     assert "FMP-1 > SP" in text and "holds" in text and "100/pc" not in text
 
 
