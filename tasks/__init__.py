@@ -154,7 +154,7 @@ def _guarded(task: str, stage: str, fn, *args):
 
 def _resource_of(exc: BaseException) -> str | None:
     """What ran out, for ``exc`` or an exception it was raised from (see resource_fault)."""
-    from fapl_jax.errors import resource_fault
+    from tasks.commands.exits import resource_fault
 
     seen = set()
     while exc is not None and id(exc) not in seen:
@@ -220,12 +220,12 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
     """Shared main of train.py (kind "train") and evaluate.py (kind "evaluate").
 
     Parses ``--task`` first so the task can add its own flags, checks every flag and path
-    before any compute, then runs the task's command. Exit codes (fapl_jax.errors): 2 for a
-    UserError, 3 for a resource that ran out, 1 for a failure of the task's code, 130/143
-    for SIGINT/SIGTERM; each is one line on stderr (a task failure's traceback goes to a
-    log file, or to stderr with --debug).
+    before any compute, then runs the task's command. Exit codes (`tasks.commands.exits`): 2
+    for a UserError, 3 for a resource that ran out, 1 for a failure of the task's code,
+    130/143 for SIGINT/SIGTERM; each is one line on stderr (a task failure's traceback goes
+    to a log file, or to stderr with --debug).
     """
-    from fapl_jax import errors
+    from tasks.commands import exits
 
     pre = OneLineParser(add_help=False, prog=Path(sys.argv[0]).name)
     pre.add_argument("--task")
@@ -253,22 +253,22 @@ def run_command(kind: str, doc: str, seed_help: str, argv: list[str] | None = No
                 _guarded(args.task, "evaluating", cli.evaluate, args)
         except UserError as exc:
             print(f"error: {exc}", file=sys.stderr)
-            return errors.EXIT_USER
+            return exits.EXIT_USER
         except KeyboardInterrupt as exc:  # the training driver's Stopped says what it kept
             signum = getattr(exc, "signum", signal.SIGINT)
             print(_interrupted(kind, args, str(exc), signum), file=sys.stderr)
-            return errors.exit_code_of_signal(signum)
+            return exits.exit_code_of_signal(signum)
         except TaskFailed as exc:
             print(f"error: {exc} ({_traceback_log(exc.original, known.debug)})",
                   file=sys.stderr)
-            return errors.EXIT_BUG
+            return exits.EXIT_BUG
         except Exception as exc:
             what = _resource_of(exc)
             if what is None:
                 raise
             print(f"error: ran out of {what} while running --task {known.task}: "
                   f"{_sizing_hint(kind, what, args)}; {_kept(kind, args)}", file=sys.stderr)
-            return errors.EXIT_RESOURCE
+            return exits.EXIT_RESOURCE
     return 0
 
 
