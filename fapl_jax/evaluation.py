@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fapl_jax import sharding
+from fapl_jax import policies, sharding
 from fapl_jax.episode import Policy, rollout
 from fapl_jax.metrics import summarize
 from fapl_jax.spec import EpisodeSpec
@@ -26,8 +26,6 @@ class Method(NamedTuple):
 
 def baseline_methods(eval_seeds: int) -> dict[str, Method]:
     """The paper's hand-made baselines: RE and LPRE (``eval_seeds`` evaluation keys) and SP."""
-    from fapl_jax import policies
-
     return {"RE": Method(policies.random_exploration(), None, False, eval_seeds),
             "LPRE": Method(policies.learned_then_random(), None, False, eval_seeds),
             "SP": Method(policies.sorting_policy(), None, False, 1)}
@@ -35,8 +33,6 @@ def baseline_methods(eval_seeds: int) -> dict[str, Method]:
 
 def head_method(qf, params: Any) -> Method:
     """The greedy policy of a trained Q-function; params [S, ...], one evaluation per seed."""
-    from fapl_jax import policies
-
     return Method(policies.greedy_policy(qf), params, True,
                   int(jax.tree_util.tree_leaves(params)[0].shape[0]))
 
