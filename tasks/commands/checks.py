@@ -2,7 +2,7 @@
 
 Every check raises a one-line :class:`UserError` that names the flag, the value and the fix;
 the CLIs print it and exit with status 2. Output checks never create anything: a bad input
-leaves the file tree exactly as it was.
+leaves the file tree exactly as it was. The memory checks are in `tasks.commands.memory_fit`.
 """
 
 from __future__ import annotations
