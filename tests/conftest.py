@@ -5,7 +5,9 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -13,6 +15,16 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # compiles for 10-25 s on this 2-core CPU); LLVM optimization level 0 cuts compile time
 # ~40% and the tiny test workloads run no slower overall. A user's own XLA_FLAGS wins.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# One XLA compilation cache for this run, shared by every test process (xdist workers and the
+# CLIs the tests start inherit the variable): many tests compile the same programs in separate
+# processes (a run and its resume, train then evaluate). Fresh per run, removed at the end by
+# the process that made it; a user's own JAX_COMPILATION_CACHE_DIR wins.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _OWN_XLA_CACHE = tempfile.mkdtemp(prefix="fapl-jax-tests-xla-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_XLA_CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+else:
+    _OWN_XLA_CACHE = None
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -22,6 +34,15 @@ import pytest  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+# the variables are read when jax is first imported, which a plugin may have done before us
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")))
+
+
+def pytest_unconfigure(config):
+    if _OWN_XLA_CACHE is not None:
+        shutil.rmtree(_OWN_XLA_CACHE, ignore_errors=True)
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2, 3))

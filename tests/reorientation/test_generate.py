@@ -125,7 +125,7 @@ def test_bad_input_one_line_errors(tmp_path):
 
 def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):
     """Every passing candidate has its certified waypoints beside the table; `verify` (FCL, no
-    margin, its own dense check) finds no violation, and finds one in a corrupted plan."""
+    margin, its own dense check) finds no violation, and flags every corrupted plan it draws."""
     from tasks.reorientation.selfassess.tables import load_plans, plans_path, save_plans
     root, _ = runs
     final = root / "final1"
@@ -146,27 +146,33 @@ def test_plans_are_stored_and_verify_recertifies_them(runs, tmp_path):
     assert ok.returncode == 0, ok.stderr[-2000:]
     rep = json.loads(ok.stdout)
     assert rep["plans_with_violations"] == 0 and rep["states_checked"] > 100
-    # drive the arm down through the table in the middle of the first plan's first carry: verify must flag it
-    bad = dict(p)
-    wp = p["waypoints"].copy()
-    a, b = p["seg_offset"][0, 3], p["seg_offset"][0, 4]
-    mid = np.concatenate([wp[a:a + 1], wp[a:a + 1], wp[a + 1:b]])
-    mid[1] = [0.0, -0.1, 2.2, 0.6, -np.pi / 2, 0.0]
-    bad["waypoints"] = np.concatenate([wp[:a], mid, wp[b:]])
-    shift = np.zeros_like(p["seg_offset"])
-    shift[0, 4:] = 1                                   # one waypoint more in plan 0's segment 3 ...
-    shift[1:] = 1                                      # ... moves every later plan by one
-    bad["seg_offset"] = p["seg_offset"] + shift
+    # drive the arm down through the table in the middle of every plan's first carry: verify must flag
+    # each plan it draws
     folder = tmp_path / "bad"
     folder.mkdir()
     (folder / "test.npz").write_bytes((final / "test.npz").read_bytes())
     (folder / "manifest.json").write_bytes((final / "manifest.json").read_bytes())   # verify checks its geometry hashes
-    save_plans(str(folder / "test.plans.npz"), bad)
-    r = subprocess.run(cmd[:4] + [str(folder), "--split", "test"], capture_output=True, text=True, timeout=600)
+    save_plans(str(folder / "test.plans.npz"), _through_the_table(p))
+    r = subprocess.run(cmd[:4] + [str(folder), "--split", "test", "--sample", "2"], capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 1, r.stderr[-2000:]
-    assert json.loads(r.stdout)["plans_with_violations"] >= 1
+    assert json.loads(r.stdout)["plans_with_violations"] == 2
     ref = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "ur5"
     if (ref / "wrist2.stl").is_file():                 # the same on the real UR5 meshes
-        r = subprocess.run(cmd[:4] + [str(folder), "--split", "test", "--meshes", str(ref)],
+        r = subprocess.run(cmd[:4] + [str(folder), "--split", "test", "--sample", "2", "--meshes", str(ref)],
                            capture_output=True, text=True, timeout=600)
-        assert r.returncode == 1 and json.loads(r.stdout)["plans_with_violations"] >= 1, r.stderr[-2000:]
+        assert r.returncode == 1 and json.loads(r.stdout)["plans_with_violations"] == 2, r.stderr[-2000:]
+
+
+def _through_the_table(p: dict) -> dict:
+    """The plans ``p`` with one waypoint more in the middle of each plan's segment 3 (its first
+    carry), a joint state that drives the arm down through the table."""
+    wp, off = p["waypoints"], p["seg_offset"]
+    assert off[0, 0] == 0 and off[-1, -1] == len(wp) and (off[1:, 0] == off[:-1, -1]).all()
+    bad = np.array([[0.0, -0.1, 2.2, 0.6, -np.pi / 2, 0.0]], wp.dtype)
+    pieces, new_off = [], np.empty_like(off)
+    for k in range(len(off)):
+        a = off[k, 3]
+        pieces += [wp[off[k, 0]:a + 1], bad, wp[a + 1:off[k, -1]]]
+        new_off[k] = off[k] + k + (np.arange(off.shape[1]) >= 4)   # k waypoints added before it
+    return dict(p, waypoints=np.concatenate(pieces), seg_offset=new_off)
