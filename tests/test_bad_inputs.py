@@ -2,7 +2,10 @@
 
 Each case must exit with status 2 before any compute: one line on stderr that names the
 input, nothing on stdout, and the file tree (the case's own folder and the shipped data/)
-exactly as it was. The processes run in parallel; each costs about one import of the CLI.
+exactly as it was. A few cases (`FRESH`, one per command) run as fresh interpreters, which
+also shows that importing a command prints nothing; the others run in processes forked from
+a server that has imported the commands once (`tests/forked_cli.py`), ~0.1 s each instead of
+~2 s of imports.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import concurrent.futures
 import json
 import os
+import queue
 import shutil
 import subprocess
 import sys
@@ -20,6 +24,7 @@ import pytest
 from fapl_jax.errors import UserError
 from tasks.commands import checks
 from tests.conftest import ROOT
+from tests.forked_cli import Server
 
 DATA = ROOT / "data"
 T, E = [str(ROOT / "train.py")], [str(ROOT / "evaluate.py")]
@@ -278,7 +283,12 @@ def _env(tmp: Path) -> dict:
                 PYTHONDONTWRITEBYTECODE="1")
 
 
-def _run(case, root: Path) -> dict:
+# fresh interpreters: one case per command and kind of task (the rest are forked)
+FRESH = {"cls-train-out-is-file", "cls-eval-out-is-file", "reo-train-missing-tables",
+         "loc-train-even-k", "gen-zero-samples", "all-bad-seed", "plugin-import-fails"}
+
+
+def _run(case, root: Path, servers: queue.Queue) -> dict:
     name, argv = case[:2]
     tmp = root / name
     tmp.mkdir()
@@ -287,9 +297,18 @@ def _run(case, root: Path) -> dict:
         shutil.copytree(tmp / "done", tmp / "done_damaged")
         (tmp / "done_damaged" / "fmp2.msgpack").write_bytes(b"half-written")
     before = _tree(tmp)
-    env = _env(tmp)
-    proc = subprocess.run([sys.executable, *[a.format(tmp=tmp) for a in argv]], cwd=tmp,
-                          capture_output=True, text=True, timeout=300, env=env)
+    env, argv = _env(tmp), [a.format(tmp=tmp) for a in argv]
+    if name in FRESH:
+        proc = subprocess.run([sys.executable, *argv], cwd=tmp, capture_output=True, text=True,
+                              timeout=300, env=env)
+    else:
+        io = root / "_io" / name  # outside the case's folder, whose tree must not change
+        io.mkdir(parents=True)
+        server = servers.get()
+        try:
+            proc = server.run(argv, tmp, env, io)
+        finally:
+            servers.put(server)
     return {"proc": proc, "unchanged": _tree(tmp) == before, "tmp": tmp}
 
 
@@ -297,10 +316,22 @@ def _run(case, root: Path) -> dict:
 def results(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad_inputs")
     shipped = _tree(DATA)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
-        done = dict(zip([c[0] for c in CASES], pool.map(lambda c: _run(c, root), CASES)))
+    servers = queue.Queue()
+    for _ in range(2):
+        servers.put(Server(_env(root)))
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
+            done = dict(zip([c[0] for c in CASES],
+                            pool.map(lambda c: _run(c, root, servers), CASES)))
+    finally:
+        while not servers.empty():
+            servers.get().close()
     done["_shipped_unchanged"] = _tree(DATA) == shipped
     return done
+
+
+def test_fresh_cases_name_real_cases():
+    assert FRESH <= {c[0] for c in CASES}
 
 
 def test_enough_cases_across_commands():
