@@ -3,9 +3,8 @@ the CLI and the case plots, so that neither imports the other)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import json
+from pathlib import Path
 
 import jax
 from flax import serialization

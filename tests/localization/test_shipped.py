@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tasks.localization import cli, data, presets, pretrain, task
+from tasks.localization import heads as heads_module
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "data" / "localization"
@@ -90,6 +91,28 @@ def test_shipped_checkpoints_load_and_match_their_hashes():
                                   int(info["num_seeds"]))
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(params))
     assert set(task.FA_METHODS) <= {cli._split_head(h)[1] for h in m["heads"]}
+
+
+def test_shipped_heads_have_five_seeds_their_trainer_and_paired_orderings_at_every_k():
+    m = _manifest()
+    heads = m["heads"]
+    assert {h for h in heads} == {f"k{k}/{f}" for k in (5, 9, 15) for f in task.FA_METHODS}
+    for name, info in heads.items():
+        assert info["num_seeds"] == 5 and len(info["final_loss"]) == 5, name
+        by = info["trained_by"]
+        assert by["command"].startswith("train.py --task localization") and "--seeds 5" in by["command"]
+        assert by == heads_module.trained_by(SHIPPED / info["file"])  # the checkpoint's own record
+    results = json.loads((SHIPPED / "results.json").read_text())
+    for k in ("5", "9", "15"):
+        per_k = results["k"][k]
+        for seq, claims in per_k["orderings"].items():
+            assert seq in ("S-1", "S-2", "S-3", "average")
+            assert {"FMP-1 > SP", "FMP-1 > SP-k", "FMP-1.5 > FMP-1", "LPRE > SP"} <= set(claims)
+            for c in claims.values():
+                lo, hi = c["tsr"]["ci95"]
+                assert c["num_seeds"] == 5 and lo <= c["tsr"]["mean_diff"] <= hi
+        for name in ("FMP-1", "FMP-1.5", "FMP-2"):
+            assert len(per_k["average"]["methods"][name]["seeds"]) == 5
 
 
 @pytest.mark.slow
