@@ -23,7 +23,7 @@ from fapl_jax.curves import CurveLog
 from tasks.commands import progress, report, run_folder
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 from tasks.localization.heads import (fa_checkpoint as _fa_checkpoint, load_head,  # noqa: F401
-                                     trained_by)  # (load_head: cli.load_head)
+                                     provenance, trained_by)  # (load_head: cli.load_head)
 
 TASK = "localization"
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "localization"
@@ -241,8 +241,7 @@ def train(args: argparse.Namespace) -> None:
             heads[f"k{k}/{method}"] = {"file": _fa_checkpoint(out, k, method).name,
                                        "sha256": sha, "train_seconds": round(seconds, 1),
                                        "num_seeds": args.seeds, "dqn": dataclasses.asdict(cfg),
-                                       "trained_by": {"command": manifest["command"],
-                                                      "code_version": manifest["code_version"]},
+                                       "trained_by": provenance(manifest),
                                        **stats}
             print(f"{method} k={k}: {seconds:.0f} s, collect success "
                   f"{stats['first_collect_success']} -> {stats['final_collect_success']}")

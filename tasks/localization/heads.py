@@ -9,6 +9,7 @@ from pathlib import Path
 import jax
 from flax import serialization
 
+from fapl_jax.errors import UserError
 from tasks.commands import run_folder
 from tasks.localization import task
 
@@ -32,8 +33,17 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
     return qf, params
 
 
-def trained_by(path: Path) -> dict:
-    """{command, code_version} of the run that trained the checkpoint at ``path`` (from the
-    manifest inside it), so a run manifest that keeps heads of earlier runs still names them."""
-    manifest = json.loads(serialization.msgpack_restore(path.read_bytes())["manifest"])
+def provenance(manifest: dict) -> dict:
+    """{command, code_version} of a head's manifest: the run manifest's ``trained_by``."""
     return {"command": manifest.get("command"), "code_version": manifest.get("code_version")}
+
+
+def trained_by(path: Path) -> dict:
+    """`provenance` of the checkpoint at ``path`` (from the manifest inside it), so a run
+    manifest that keeps heads of earlier runs still names them; one-line error if unreadable."""
+    try:
+        manifest = json.loads(serialization.msgpack_restore(path.read_bytes())["manifest"])
+    except Exception as exc:  # msgpack raises several types on garbage
+        raise UserError(f"checkpoint {path} is not a fapl-jax checkpoint ({exc}): delete it or "
+                        f"retrain that head into a new --out") from None
+    return provenance(manifest)
