@@ -169,6 +169,19 @@ def test_interrupted_outcomes_resume_from_the_last_chunk(tmp_path, inp, cube_pla
         batch.execute_resumable(inp, chosen, st, 1, prog, dict(header, split="train"))
 
 
+def test_one_pool_over_chunks_gives_the_serial_outcomes(tmp_path, inp, cube_plans):
+    """Two worker processes kept across chunks (each reusing its models) give the outcomes of
+    one process, in the order of the plans."""
+    chosen, st = np.array(cube_plans), sc.Settings()
+    header = {"split": "test", "plans": chosen.tolist()}
+    serial = batch.execute_plans(inp, chosen, st, workers=1)
+    pooled = batch.execute_resumable(inp, chosen, st, 2, str(tmp_path / "p.jsonl"), header, chunk=1,
+                                     log=lambda m: None)
+    strip = lambda o: [{k: v for k, v in x.items() if k != "cpu_seconds"} for x in o]  # noqa: E731
+    assert strip(pooled) == strip(serial)
+    assert [o["plan"] for o in pooled] == chosen.tolist()
+
+
 def test_without_mujoco_one_line_with_the_pip_command(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "mujoco", None)
     assert main(["--split", "test", "--sample", "1"]) == 2

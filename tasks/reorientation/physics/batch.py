@@ -106,20 +106,30 @@ def _job(args) -> dict:
     return dict(ident, object=obj.name, **out)
 
 
-def execute_plans(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: int = 1) -> list[dict]:
-    """Outcomes (one dict per plan, in ``chosen`` order) of the chosen plans under settings ``st``."""
+def _pool(workers: int):
+    """``workers`` spawned processes (None for one: run in this process)."""
+    if workers <= 1:
+        return None
+    import multiprocessing as mp
+    return mp.get_context("spawn").Pool(workers)
+
+
+def execute_plans(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: int = 1, pool=None) -> list[dict]:
+    """Outcomes (one dict per plan, in ``chosen`` order) of the chosen plans under settings ``st``
+    (over ``pool`` when given: its workers keep their models from earlier calls)."""
     jobs = []
     for p in chosen:
         oid, pi, ident = plan_input(inp, int(p))
         jobs.append((inp["objects"][oid], pi, ident, st))
     # group by object so a worker builds few models; results are put back in order
     order = sorted(range(len(jobs)), key=lambda k: (jobs[k][2]["object_id"], k))
-    if workers <= 1:
+    if pool is not None:
+        res = pool.map(_job, [jobs[k] for k in order], chunksize=4)
+    elif workers <= 1:
         res = [_job(jobs[k]) for k in order]
     else:
-        import multiprocessing as mp
-        with mp.get_context("spawn").Pool(workers) as pool:
-            res = pool.map(_job, [jobs[k] for k in order], chunksize=4)
+        with _pool(workers) as own:
+            res = own.map(_job, [jobs[k] for k in order], chunksize=4)
     out = [None] * len(jobs)
     for k, r in zip(order, res):
         out[k] = r
@@ -138,14 +148,19 @@ def execute_resumable(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: i
     todo = [int(p) for p in chosen if int(p) not in done]
     if done:
         log(f"resuming: {len(done)} of {len(chosen)} plans already in {progress}")
-    for start in range(0, len(todo), chunk):
-        outs = execute_plans(inp, np.asarray(todo[start:start + chunk]), st, workers)
-        with open(progress, "a") as f:
-            f.writelines(json.dumps(o) + "\n" for o in outs)
-            f.flush()
-            os.fsync(f.fileno())
-        done.update({int(o["plan"]): o for o in outs})
-        log(f"executed {len(done)} / {len(chosen)} plans")
+    pool = _pool(workers) if todo else None   # one pool for every chunk: models are built once
+    try:
+        for start in range(0, len(todo), chunk):
+            outs = execute_plans(inp, np.asarray(todo[start:start + chunk]), st, workers, pool)
+            with open(progress, "a") as f:
+                f.writelines(json.dumps(o) + "\n" for o in outs)
+                f.flush()
+                os.fsync(f.fileno())
+            done.update({int(o["plan"]): o for o in outs})
+            log(f"executed {len(done)} / {len(chosen)} plans")
+    finally:
+        if pool is not None:
+            pool.terminate()
     return [done[int(p)] for p in chosen]
 
 

@@ -135,14 +135,16 @@ class Sim:
                      (sc.FINGER, sc.OBSTACLE), (sc.OBJECT, sc.OBSTACLE)):
             bad[a, b] = bad[b, a] = True
         self.bad, self._c = bad, c
+        self._bad_pair = bad[c[:, None], c[None, :]]   # [ngeom, ngeom]: one lookup per contact
         self._f6 = np.zeros(6)
         self.frames = None                       # set to a list to record (time, qpos) for rendering
 
     # ---------------------------------------------------------------- state
     def pose(self, body: int) -> np.ndarray:
-        T = np.eye(4)
+        T = np.empty((4, 4))
         T[:3, :3] = self.data.xmat[body].reshape(3, 3)
         T[:3, 3] = self.data.xpos[body]
+        T[3] = (0.0, 0.0, 0.0, 1.0)
         return T
 
     def reset(self, q0: np.ndarray, W: np.ndarray) -> None:
@@ -165,8 +167,7 @@ class Sim:
         if not n:
             return None
         g = d.contact.geom[:n]
-        c = self._c
-        sel = np.flatnonzero(self.bad[c[g[:, 0]], c[g[:, 1]]])
+        sel = np.flatnonzero(self._bad_pair[g[:, 0], g[:, 1]])
         for i in sel:
             self.mj.mj_contactForce(self.model, d, int(i), self._f6)
             if self._f6[0] > CONTACT_FORCE:
@@ -201,11 +202,12 @@ class Sim:
 
     def track(self, q: np.ndarray, qd: np.ndarray, monitor) -> str | None:
         """Follow a reference ``q, qd [n, 6]`` (one row per step)."""
-        d = self.data
+        d, m, step = self.data, self.model, self.mj.mj_step
+        rows = np.empty((len(q), 12))             # the actuators' order: (position, velocity) per joint
+        rows[:, 0::2], rows[:, 1::2] = q, qd
         for k in range(len(q)):
-            d.ctrl[0:12:2] = q[k]
-            d.ctrl[1:12:2] = qd[k]
-            self.mj.mj_step(self.model, d)
+            d.ctrl[:12] = rows[k]
+            step(m, d)
             if (k + 1) % CHECK_EVERY == 0 or k == len(q) - 1:
                 self._record()
                 r = monitor()
