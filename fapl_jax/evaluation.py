@@ -37,8 +37,16 @@ def head_method(qf, params: Any) -> Method:
                   int(jax.tree_util.tree_leaves(params)[0].shape[0]))
 
 
-PAD_TO = 256  # samples are padded to a multiple of this: sets of similar size share a compile
+PAD_TO = 256  # samples are padded to a multiple of this (at most; see padded_size)
 _LAST_COMPILED: list = []  # [(signature, jitted run_all)] of the last evaluation compiled
+
+
+def padded_size(n: int) -> int:
+    """n rounded up to a multiple of PAD_TO, or for n < 8 * PAD_TO of an eighth of the largest
+    power of two <= n (at least 8): sets of similar size share a compile, and padding costs at
+    most 1/8 of the work (130 localization samples: 144, not 256)."""
+    step = min(PAD_TO, max(8, (1 << (max(n, 1).bit_length() - 1)) // 8))
+    return -(-n // step) * step
 
 
 def _signature(spec: EpisodeSpec, methods: dict[str, Method]) -> tuple:
@@ -77,13 +85,13 @@ def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
     """Roll out every method on every sample, vmapped over samples and seeds, in one jit.
 
     Sample keys are those of ``batch_rollout`` (per method a key, per seed a key, split into
-    one per sample); samples are padded (wrapping around) to a multiple of PAD_TO so that
-    sets of similar size reuse one compiled function, and the padding is cut off again.
+    one per sample); samples are padded (wrapping around) to `padded_size` so that sets of
+    similar size reuse one compiled function, and the padding is cut off again.
     Returns per method ``{"passed", "trials", "cost"}`` arrays [S, N] and ``"actions"`` [S, N, T].
     """
     names = sorted(methods)
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-    size = -(-n // PAD_TO) * PAD_TO
+    size = padded_size(n)
     wrap = np.arange(size) % n
     keys = {}
     for name, k in zip(names, jax.random.split(key, len(names))):

@@ -123,6 +123,17 @@ def test_format_table_keeps_columns_aligned_at_100_percent():
     assert "[100.00, 100.00]" in lines[2] and "nan" not in lines[3]
 
 
+def test_padded_size_rounds_up_by_at_most_an_eighth():
+    """Known sizes (the localization sequences' 130 -> 144, ImageNet's 50,000 -> 50,176), and
+    for every n: >= n, a multiple of 8, at most n / 8 + 8 more, and never above PAD_TO steps."""
+    assert [evaluation.padded_size(n) for n in (1, 8, 9, 130, 256, 257, 2049, 50_000)] == \
+        [8, 8, 16, 144, 256, 288, 2304, 50_176]
+    for n in range(1, 5000):
+        size = evaluation.padded_size(n)
+        assert n <= size <= n + max(8, n // 8) and size % 8 == 0, n
+        assert size - n < evaluation.PAD_TO
+
+
 def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
     """Sample sets of different sizes give exactly batch_rollout's episodes (padding cut off),
     and the same policy objects reuse one compiled evaluation across them."""
@@ -134,7 +145,7 @@ def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
                "SP": evaluation.Method(policies.sorting_policy(), None, False, 1)}
     key = jax.random.PRNGKey(5)
     compiled = []
-    for n in (300, 270):
+    for n in (300, 290):  # both padded to 320
         samples = table_samples(jax.random.PRNGKey(n), n, a, 2, 1.0)
         out = evaluation.run_methods(spec, methods, samples, key)
         compiled.append(evaluation._LAST_COMPILED[0][1])
