@@ -38,7 +38,7 @@ def head_method(qf, params: Any) -> Method:
 
 
 PAD_TO = 256  # samples are padded to a multiple of this (at most; see padded_size)
-_LAST_COMPILED: list = []  # [(signature, jitted run_all)] of the last evaluation compiled
+_COMPILED: dict = {}  # signature -> (jitted run_all, its policies), the last 8 compiled
 
 
 def padded_size(n: int) -> int:
@@ -49,18 +49,12 @@ def padded_size(n: int) -> int:
     return -(-n // step) * step
 
 
-def _signature(spec: EpisodeSpec, methods: dict[str, Method]) -> tuple:
-    """What the traced evaluation depends on besides array shapes (policies by identity)."""
-    return (spec, tuple((n, id(m.policy), m.per_seed, m.num_seeds)
-                        for n, m in sorted(methods.items())))
-
-
 def _compiled_run_all(spec: EpisodeSpec, methods: dict[str, Method]):
     """jit(run_all) for these methods, reused while the same policy objects come back (e.g.
     the sequences of one localization k); holds the policies so their ids stay theirs."""
-    sig = _signature(spec, methods)
-    if _LAST_COMPILED and _LAST_COMPILED[0][0] == sig:
-        return _LAST_COMPILED[0][1]
+    sig = (spec, tuple((n, id(m.policy), m.per_seed, m.num_seeds) for n, m in sorted(methods.items())))
+    if sig in _COMPILED:
+        return _COMPILED[sig][0]
     policies = {n: methods[n] for n in sorted(methods)}
 
     def run_all(params_by_name, samples, keys_by_name):
@@ -75,41 +69,44 @@ def _compiled_run_all(spec: EpisodeSpec, methods: dict[str, Method]):
                          "actions": jnp.where(rec.live, rec.action, -1)}
         return out
 
-    jitted = jax.jit(run_all)
-    _LAST_COMPILED[:] = [(sig, jitted, policies)]
-    return jitted
+    if len(_COMPILED) >= 8:  # several specs or method sets alternate (tasks.speedups)
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[sig] = (jax.jit(run_all), policies)
+    return _COMPILED[sig][0]
+
+
+def method_keys(methods: dict[str, Method], key: jax.Array, n: int) -> dict:
+    """``batch_rollout``'s sample keys [S, n] per method: per method a key, per seed a key."""
+    names = sorted(methods)
+    split = lambda k, s: jax.vmap(lambda sk: jax.random.split(sk, n))(jax.random.split(k, s))  # noqa: E731
+    return {m: split(k, methods[m].num_seeds) for m, k in zip(names, jax.random.split(key, len(names)))}
+
+
+def run_with_keys(spec: EpisodeSpec, methods: dict[str, Method], samples: dict, keys: dict,
+                  size: int | None = None) -> dict[str, dict]:
+    """`run_methods` with the sample keys given ([S, n] per method), the n samples padded
+    (wrapping around) to ``size`` (default `padded_size`) and the padding cut off again."""
+    n = jax.tree_util.tree_leaves(samples)[0].shape[0]
+    size = padded_size(n) if size is None else size
+    wrap = np.arange(size) % n
+    padded = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[wrap], samples)
+    keys = {name: k[:, wrap] for name, k in keys.items()}
+    mesh = sharding.mesh_for(size)  # the (padded) sample axis over the devices
+    padded, keys = sharding.shard(padded, mesh), sharding.shard(keys, mesh, axis=1)
+    out = _compiled_run_all(spec, methods)({m: methods[m].params for m in keys}, padded, keys)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :n], out)
 
 
 def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
                 key: jax.Array) -> dict[str, dict]:
-    """Roll out every method on every sample, vmapped over samples and seeds, in one jit.
-
-    Sample keys are those of ``batch_rollout`` (per method a key, per seed a key, split into
-    one per sample); samples are padded (wrapping around) to `padded_size` so that sets of
-    similar size reuse one compiled function, and the padding is cut off again.
-    Returns per method ``{"passed", "trials", "cost"}`` arrays [S, N] and ``"actions"`` [S, N, T].
-    """
-    names = sorted(methods)
+    """Every method on every sample, vmapped over samples and seeds, in one jit (keys:
+    `method_keys`). Per method ``{"passed", "trials", "cost"}`` [S, N], ``"actions"`` [S, N, T]."""
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-    size = padded_size(n)
-    wrap = np.arange(size) % n
-    keys = {}
-    for name, k in zip(names, jax.random.split(key, len(names))):
-        seed_keys = jax.random.split(k, methods[name].num_seeds)
-        keys[name] = jax.vmap(lambda sk: jax.random.split(sk, n)[wrap])(seed_keys)
-    padded = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[wrap], samples)
-    mesh = sharding.mesh_for(size)  # the (padded) sample axis over the devices
-    padded, keys = sharding.shard(padded, mesh), sharding.shard(keys, mesh, axis=1)
-    params = {n_: methods[n_].params for n_ in names}
-    out = _compiled_run_all(spec, methods)(params, padded, keys)
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:, :n], out)
+    return run_with_keys(spec, methods, samples, method_keys(methods, key, n))
 
 
 def summarize_methods(rollouts: dict[str, dict], key: jax.Array) -> dict[str, dict]:
-    """Metrics with bootstrap intervals for each method's rollouts (see ``run_methods``).
-
-    Every method is resampled with the same sample indices (one key), so methods that act
-    alike get identical intervals and differences between methods are paired.
-    """
+    """Metrics with bootstrap intervals for each method's rollouts (see ``run_methods``); every
+    method resampled with the same sample indices (one key): differences are paired."""
     return {name: summarize(r["passed"], r["trials"], r["cost"], key)
             for name, r in sorted(rollouts.items())}

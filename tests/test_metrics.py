@@ -148,7 +148,7 @@ def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
     for n in (300, 290):  # both padded to 320
         samples = table_samples(jax.random.PRNGKey(n), n, a, 2, 1.0)
         out = evaluation.run_methods(spec, methods, samples, key)
-        compiled.append(evaluation._LAST_COMPILED[0][1])
+        compiled.append(evaluation._compiled_run_all(spec, methods))  # the cached jit
         k_lpre, _ = jax.random.split(key, 2)  # names sorted: LPRE, SP
         for s, seed_key in enumerate(jax.random.split(k_lpre, 2)):
             final, rec = batch_rollout(spec, methods["LPRE"].policy, None, samples, seed_key)
@@ -157,3 +157,4 @@ def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
                                           np.where(rec.live, rec.action, -1))
         chex.assert_shape(out["SP"]["passed"], (1, n))
     assert compiled[0] is compiled[1]
+

@@ -12,6 +12,7 @@ import numpy as np
 
 from fapl_jax import artifacts, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
+from tasks import speedups
 from tasks.classification import data, pi0, task
 from tasks.commands import report, run_folder
 
@@ -216,7 +217,7 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
 
 
 def _rollouts_in_batches(spec, methods, logits, labels, key, batch: int) -> dict:
-    """``evaluation.run_methods`` over test batches of ``batch`` samples, joined along N.
+    """``evaluation.run_methods`` (as `speedups.run_methods_two_stage`) over test batches of ``batch`` samples, joined along N.
 
     Bounds memory: only one batch's samples (softmax features, pass table) exist at a time.
     Batch i uses ``fold_in(key, i)``; the last batch is padded to the same size (one compile)
@@ -226,7 +227,7 @@ def _rollouts_in_batches(spec, methods, logits, labels, key, batch: int) -> dict
     for i, lo in enumerate(range(0, n, batch)):
         idx = np.arange(lo, lo + batch) % n
         samples = task.make_samples(logits[idx], labels[idx])
-        r = evaluation.run_methods(spec, methods, samples, jax.random.fold_in(key, i))
+        r = speedups.run_methods_two_stage(spec, methods, samples, jax.random.fold_in(key, i))
         keep = min(batch, n - lo)
         parts.append(jax.tree_util.tree_map(lambda x: x[:, :keep], r))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *parts)
