@@ -157,4 +157,3 @@ def test_run_methods_pads_and_reuses_one_compile_with_batch_rollout_keys():
                                           np.where(rec.live, rec.action, -1))
         chex.assert_shape(out["SP"]["passed"], (1, n))
     assert compiled[0] is compiled[1]
-

@@ -13,12 +13,19 @@ from tasks.classification import task
 from tests.conftest import table_samples
 
 
-@pytest.mark.parametrize("num_passing", [2, 0])
-def test_two_stage_evaluation_gives_the_one_pass_rollouts(num_passing):
+@pytest.mark.parametrize("num_passing, staged", [(7, True), (0, False)])
+def test_two_stage_evaluation_gives_the_one_pass_rollouts(monkeypatch, num_passing, staged):
     """Greedy heads (stateless; recurrent with per-seed params) run their first trials
     everywhere and whole episodes where those failed, beside open-loop and stochastic
     baselines in the same call: every array equals `evaluation.run_methods`'s. With no passing
-    action every sample is redone (the one-pass fallback)."""
+    action every sample would be redone, so it falls back to one pass."""
+    calls = []
+    run = evaluation.run_with_keys
+
+    def spy(spec, methods, samples, keys, size=None):
+        calls.append((spec.max_trials, sorted(methods), size))
+        return run(spec, methods, samples, keys, size)
+
     a, n = 8, 3000
     spec = EpisodeSpec(num_actions=a, memory="normalized")
     samples = table_samples(jax.random.PRNGKey(7), n, a, num_passing, 1.0)
@@ -31,11 +38,17 @@ def test_two_stage_evaluation_gives_the_one_pass_rollouts(num_passing):
                "LPRE": evaluation.Method(policies.learned_then_random(), None, False, 2)}
     key = jax.random.PRNGKey(3)
     one_pass = evaluation.run_methods(spec, methods, samples, key)
+    monkeypatch.setattr(speedups.evaluation, "run_with_keys", spy)
     two_stage = speedups.run_methods_two_stage(spec, methods, samples, key)
     assert list(two_stage) == list(one_pass)
-    if num_passing:  # both stages ran: some episodes end early, some go past FIRST_TRIALS
-        t = one_pass["FMP-2"]["trials"]
-        assert 0.2 < (t <= speedups.FIRST_TRIALS).mean() < 0.9
+    heads = ["FMP-1", "FMP-2"]
+    assert calls[0] == (1, heads, 3072)  # stage 1: every sample (padded), the heads only
+    if staged:  # stage 2: whole episodes on the samples some head failed first, far fewer
+        assert calls[1][:2] == (5, heads) and calls[1][2] <= 1536
+        assert (one_pass["FMP-1"]["trials"] > 1).any()
+    else:
+        assert calls[1] == (5, heads, 3072)
+    assert calls[2] == (5, ["LPRE", "SP"], None)  # the baselines in their own single pass
     for name in methods:
         for field, v in one_pass[name].items():
             np.testing.assert_array_equal(two_stage[name][field], v, err_msg=f"{name} {field}")

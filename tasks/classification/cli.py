@@ -217,7 +217,8 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
 
 
 def _rollouts_in_batches(spec, methods, logits, labels, key, batch: int) -> dict:
-    """``evaluation.run_methods`` (as `speedups.run_methods_two_stage`) over test batches of ``batch`` samples, joined along N.
+    """``evaluation.run_methods`` (as `speedups.run_methods_two_stage`) over test batches of
+    ``batch`` samples, joined along N.
 
     Bounds memory: only one batch's samples (softmax features, pass table) exist at a time.
     Batch i uses ``fold_in(key, i)``; the last batch is padded to the same size (one compile)
