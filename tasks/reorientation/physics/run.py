@@ -134,7 +134,6 @@ class Sim:
         for a, b in ((sc.ARM, sc.TABLE), (sc.ARM, sc.OBSTACLE), (sc.ARM, sc.OBJECT), (sc.FINGER, sc.TABLE),
                      (sc.FINGER, sc.OBSTACLE), (sc.OBJECT, sc.OBSTACLE)):
             bad[a, b] = bad[b, a] = True
-        self.bad, self._c = bad, c
         self._bad_pair = bad[c[:, None], c[None, :]]   # [ngeom, ngeom]: one lookup per contact
         self._f6 = np.zeros(6)
         self.frames = None                       # set to a list to record (time, qpos) for rendering
