@@ -23,6 +23,7 @@ import fcl
 import numpy as np
 
 from . import fastcheck as fc
+from . import jitcheck as jc
 from . import robot as rb
 from .kinematics import fk_frames
 from .robot import GRIPPER_BOXES, GRIPPER_OPENING, MAX_GRASP_WIDTH, TCP_OFFSET  # noqa: F401 (re-exported)
@@ -68,7 +69,8 @@ CERT = Margins(body=0.002, table=0.0)
 LIFT_TABLE_TOL = 0.001        # a carried object leaving / reaching the table may dip this far below z = 0
 
 
-# False: the planner's checks use `fastcheck` (the same answers bit for bit, fewer NumPy calls);
+# False: the planner's checks use `jitcheck` (the same answers, compiled per state; `fastcheck`
+# where it cannot decide) and `fastcheck`'s segments (the same bits, fewer NumPy calls);
 # True: the reference `robot.robot_hits` / `robot.link_segments` (benchmarks/tables.py compares them)
 REFERENCE_CHECKER = False
 
@@ -92,7 +94,7 @@ def robot_env_collision(q: np.ndarray, frames: np.ndarray | None = None, margins
                         boxes: np.ndarray | None = None) -> np.ndarray:
     """Arm + gripper vs table, obstacles (default all) and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
     F = fk_frames(q) if frames is None else frames
-    return (rb.robot_hits if REFERENCE_CHECKER else fc.robot_hits)(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
+    return (rb.robot_hits if REFERENCE_CHECKER else jc.robot_hits)(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
 
 
 # ---------------------------------------------------------------- FCL helpers

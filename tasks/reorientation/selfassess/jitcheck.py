@@ -1,0 +1,245 @@
+"""`robot.robot_hits` compiled per state with Numba, deciding only where the answer is certain.
+
+Speed trick module (issue 20): the planner asks `robot_hits` ~600 times per sample with 10-200
+states, and NumPy's per-call overhead is most of the cost even in `fastcheck` (~0.6 ms a call).
+One compiled loop over the states answers a call in microseconds.
+
+Why the answers are the reference's: every test a decision reads (table height, capsule vs box,
+box vs box, capsule vs capsule, link vs gripper box) is computed by the same formula, and
+compared with its threshold only outside a band far wider than the rounding of either code:
+a value inside its band marks the state *undecided*, and a batch with any undecided state is
+answered by `fastcheck.robot_hits` (the reference's answers bit for bit) instead. The bounding-box
+prefilters are loosened by `SLACK`, so they never skip a pair the reference tests; a pair the
+reference skips has a distance at least its threshold, so here it can only be clear or undecided.
+Hits combine by OR, so the order of the tests does not matter. The geometry is passed as
+arguments, not read as globals: Numba's on-disk cache would freeze globals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import fastcheck as fc
+from . import robot as rb
+from .kinematics import fk_frames
+
+BAND = fc.BAND            # m^2, around squared-distance thresholds (see `fastcheck.BAND`)
+LIN_BAND = 1e-9           # m, around the table heights
+REL_BAND = 1e-9           # relative, around the separating-axis inequalities (`_obb_aabb`)
+SLACK = 1e-9              # m, loosening of the bounding-box prefilters
+HIT, CLEAR, UNDECIDED = 1, 0, 2
+GEOMETRY = (rb.LINK_BODY.astype(np.int64), np.ascontiguousarray(rb._P0), np.ascontiguousarray(rb._P1),
+            rb.LINK_RADII.copy(), rb._NOT_BASE.copy(), np.ascontiguousarray(rb.GRIPPER_BOXES),
+            rb._PA.astype(np.int64), rb._PB.astype(np.int64), rb._GL.astype(np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _classify(d, thr, band):
+    """HIT if ``d < thr`` beyond the band, CLEAR if ``d >= thr`` beyond it, else UNDECIDED."""
+    if d < thr - band:
+        return HIT
+    if d < thr + band:
+        return UNDECIDED
+    return CLEAR
+
+
+@njit(cache=True, nogil=True)
+def _boxes_apart(alo, ahi, blo, bhi):
+    for i in range(3):
+        if alo[i] > bhi[i] + SLACK or blo[i] > ahi[i] + SLACK:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _point_box_d2(p, lo, hi):
+    s = 0.0
+    for i in range(3):
+        g = max(max(lo[i] - p[i], 0.0), p[i] - hi[i])
+        s += g * g
+    return s
+
+
+@njit(cache=True, nogil=True)
+def _seg_box_d2(p0, p1, lo, hi):
+    """`robot.seg_box_dist2` for one segment and box: the minimum over <= 7 pieces of one quadratic each."""
+    d = p1 - p0
+    ts = np.empty(8)
+    ts[0], ts[7] = 0.0, 1.0
+    for i in range(3):
+        s = d[i] if abs(d[i]) > 1e-15 else 1e-15
+        ts[1 + i] = min(max((lo[i] - p0[i]) / s, 0.0), 1.0)
+        ts[4 + i] = min(max((hi[i] - p0[i]) / s, 0.0), 1.0)
+    ts.sort()
+    best = np.inf
+    pt = np.empty(3)
+    for k in range(7):
+        ta, tb = ts[k], ts[k + 1]
+        tm = 0.5 * (ta + tb)
+        num, den = 0.0, 0.0
+        for i in range(3):
+            pm = p0[i] + tm * d[i]
+            if pm < lo[i]:
+                num -= (p0[i] - lo[i]) * d[i]
+                den += d[i] * d[i]
+            elif pm > hi[i]:
+                num -= (p0[i] - hi[i]) * d[i]
+                den += d[i] * d[i]
+        t = min(max(num / den if den > 1e-18 else tm, ta), tb)
+        for c in (t, ta, tb):
+            for i in range(3):
+                pt[i] = p0[i] + c * d[i]
+            best = min(best, _point_box_d2(pt, lo, hi))
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _dot(x, y):
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+
+@njit(cache=True, nogil=True)
+def _seg_seg_d2(p0, p1, q0, q1):
+    """`robot.seg_seg_dist2` (Ericson 5.1.9) for one pair of segments."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f, c, b = _dot(d1, d1), _dot(d2, d2), _dot(d2, r), _dot(d1, r), _dot(d1, d2)
+    den = a * e - b * b
+    s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-14 else 0.0
+    t = (b * s + f) / (e if e > 1e-14 else 1.0)
+    sa = a if a > 1e-14 else 1.0
+    if t < 0.0:
+        s = min(max(-c / sa, 0.0), 1.0)
+    elif t > 1.0:
+        s = min(max((b - c) / sa, 0.0), 1.0)
+    t = min(max(t, 0.0), 1.0)
+    out = 0.0
+    for i in range(3):
+        g = (p0[i] + s * d1[i]) - (q0[i] + t * d2[i])
+        out += g * g
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _obb_aabb(R, c, h, lo, hi):
+    """`robot.obb_aabb_overlap` with a band: HIT (overlap), CLEAR (a separating axis) or UNDECIDED.
+
+    Axis by axis, |projection| - radius is compared with 0 within `REL_BAND` times the magnitude
+    of its terms (positions included, for the rounding of ``t``): relative, because at an
+    axis-aligned gripper the cross axes degenerate to ~1e-16 vs the reference's 1e-12 padding."""
+    cb, hb = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    t, m = cb - c, np.abs(cb) + np.abs(c)           # m: the scale of t's rounding
+    A = np.abs(R) + 1e-12
+    undecided = False
+    for n in range(15):
+        if n < 3:                                   # world axis i
+            i = n
+            x, r = abs(t[i]), hb[i] + (A[i, 0] * h[0] + A[i, 1] * h[1] + A[i, 2] * h[2])
+            scale = m[i] + r
+        elif n < 6:                                 # box axis i
+            i = n - 3
+            x = abs(R[0, i] * t[0] + R[1, i] * t[1] + R[2, i] * t[2])
+            r = h[i] + (A[0, i] * hb[0] + A[1, i] * hb[1] + A[2, i] * hb[2])
+            scale = A[0, i] * m[0] + A[1, i] * m[1] + A[2, i] * m[2] + r
+        else:                                       # world_i x box_j
+            i, j = (n - 6) // 3, (n - 6) % 3
+            i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+            x = abs(t[i2] * R[i1, j] - t[i1] * R[i2, j])
+            r = (hb[i1] * A[i2, j] + hb[i2] * A[i1, j]) + (h[j1] * A[i, j2] + h[j2] * A[i, j1])
+            scale = A[i1, j] * m[i2] + A[i2, j] * m[i1] + r
+        band = REL_BAND * scale
+        if x - r > band:
+            return CLEAR
+        if x - r >= -band:
+            undecided = True
+    return UNDECIDED if undecided else HIT
+
+
+@njit(cache=True, nogil=True)
+def _merge(state, res):
+    return HIT if (state == HIT or res == HIT) else max(state, res)
+
+
+@njit(cache=True, nogil=True)
+def _state(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL):
+    """One state's answer for its FK frames ``F [7, 4, 4]``: HIT, CLEAR or UNDECIDED."""
+    L, K = len(body), len(env)
+    p0, p1 = np.empty((L, 3)), np.empty((L, 3))
+    lo, hi = np.empty((L + 3, 3)), np.empty((L + 3, 3))
+    for k in range(L):
+        T = F[body[k]]
+        for i in range(3):
+            p0[k, i] = T[i, 0] * P0[k, 0] + T[i, 1] * P0[k, 1] + T[i, 2] * P0[k, 2] + T[i, 3]
+            p1[k, i] = T[i, 0] * P1[k, 0] + T[i, 1] * P1[k, 1] + T[i, 2] * P1[k, 2] + T[i, 3]
+            lo[k, i] = min(p0[k, i], p1[k, i]) - (radii[k] + margin)
+            hi[k, i] = max(p0[k, i], p1[k, i]) + (radii[k] + margin)
+    R = np.ascontiguousarray(F[6, :3, :3])
+    gc, gh = np.empty((3, 3)), gbox[:, 1] + margin
+    for g in range(3):
+        for i in range(3):
+            gc[g, i] = R[i, 0] * gbox[g, 0, 0] + R[i, 1] * gbox[g, 0, 1] + R[i, 2] * gbox[g, 0, 2] + F[6, i, 3]
+            ext = abs(R[i, 0]) * gh[g, 0] + abs(R[i, 1]) * gh[g, 1] + abs(R[i, 2]) * gh[g, 2]
+            lo[L + g, i], hi[L + g, i] = gc[g, i] - ext, gc[g, i] + ext
+    st = CLEAR
+    if use_table:
+        for k in range(L):
+            if not_base[k]:
+                st = _merge(st, _classify(min(p0[k, 2], p1[k, 2]) - radii[k], table, LIN_BAND))
+        for g in range(3):
+            z = gc[g, 2] - (abs(R[2, 0]) * gbox[g, 1, 0] + abs(R[2, 1]) * gbox[g, 1, 1] + abs(R[2, 2]) * gbox[g, 1, 2])
+            st = _merge(st, _classify(z, table, LIN_BAND))
+    for e in range(K):
+        for k in range(L + 3):
+            if st == HIT:
+                return HIT
+            if _boxes_apart(lo[k], hi[k], env[e, 0], env[e, 1]):
+                continue
+            if k < L:
+                rk = radii[k] + margin
+                st = _merge(st, _classify(_seg_box_d2(p0[k], p1[k], env[e, 0], env[e, 1]), rk * rk, BAND))
+            else:
+                st = _merge(st, _obb_aabb(R, gc[k - L], gh[k - L], env[e, 0], env[e, 1]))
+    for n in range(len(PA)):
+        i, j = PA[n], PB[n]
+        if st == HIT:
+            return HIT
+        if not _boxes_apart(lo[i], hi[i], lo[j], hi[j]):
+            thr = radii[i] + radii[j] + margin
+            st = _merge(st, _classify(_seg_seg_d2(p0[i], p1[i], p0[j], p1[j]), thr * thr, BAND))
+    s0, s1 = np.empty(3), np.empty(3)
+    for g in range(3):
+        for link in GL:
+            if st == HIT:
+                return HIT
+            if _boxes_apart(lo[link], hi[link], lo[L + g], hi[L + g]):
+                continue
+            for i in range(3):                      # the segment in the box frame: R^T (p - gc)
+                s0[i] = R[0, i] * (p0[link, 0] - gc[g, 0]) + R[1, i] * (p0[link, 1] - gc[g, 1]) + R[2, i] * (p0[link, 2] - gc[g, 2])
+                s1[i] = R[0, i] * (p1[link, 0] - gc[g, 0]) + R[1, i] * (p1[link, 1] - gc[g, 1]) + R[2, i] * (p1[link, 2] - gc[g, 2])
+            st = _merge(st, _classify(_seg_box_d2(s0, s1, -gh[g], gh[g]), radii[link] ** 2, BAND))
+    return st
+
+
+@njit(cache=True, nogil=True)
+def _states(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL):
+    out = np.empty(len(F), np.int8)
+    for b in range(len(F)):
+        out[b] = _state(F[b], env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL)
+    return out
+
+
+def classify(F: np.ndarray, env_boxes: np.ndarray, margin: float, table: float | None = 0.0) -> np.ndarray:
+    """Per state of FK frames ``F [B, 7, 4, 4]``: `HIT`, `CLEAR` or `UNDECIDED` -> ``[B]`` int8."""
+    env = np.ascontiguousarray(env_boxes, dtype=np.float64).reshape(-1, 2, 3)
+    return _states(np.ascontiguousarray(F, dtype=np.float64), env, float(margin),
+                   0.0 if table is None else float(table), table is not None, *GEOMETRY)
+
+
+def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: float | None = 0.0,
+               F: np.ndarray | None = None) -> np.ndarray:
+    """`robot.robot_hits` (same signature, same answers): ``q [B, 6]`` -> colliding ``[B]`` bool."""
+    F = fk_frames(q) if F is None else F
+    c = classify(F, env_boxes, margin, table)
+    if (c == UNDECIDED).any():
+        return fc.robot_hits(q, env_boxes, margin, table, F)
+    return c == HIT

@@ -1,0 +1,75 @@
+"""`jitcheck` answers what the reference checker (`robot.robot_hits`) answers, decides almost every
+state itself, and hands a batch with an undecided state to `fastcheck` (the reference's bits)."""
+
+import numpy as np
+import pytest
+
+from tasks.reorientation.selfassess import jitcheck as jc
+from tasks.reorientation.selfassess import robot as rb
+from tasks.reorientation.selfassess import workcell as wc
+from tasks.reorientation.selfassess.kinematics import fk_frames
+
+ENV = wc.ENV_BOXES[1:]
+
+
+@pytest.mark.parametrize("margin, table", [(0.010, 0.002), (0.002, 0.0), (0.0, None), (0.03, 0.0)])
+def test_decided_states_agree_with_the_reference(margin, table):
+    q = np.random.default_rng(int(margin * 1e3)).uniform(-np.pi, np.pi, (20000, 6))
+    F = fk_frames(q)
+    c = jc.classify(F, ENV, margin, table)
+    ref = rb.robot_hits(q, ENV, margin, table=table, F=F)
+    assert c.shape == (len(q),) and c.dtype == np.int8
+    assert set(np.unique(c)) <= {jc.HIT, jc.CLEAR, jc.UNDECIDED}
+    decided = c != jc.UNDECIDED
+    assert decided.mean() > 0.999
+    np.testing.assert_array_equal(c[decided] == jc.HIT, ref[decided])
+    assert 0.2 < ref.mean() < 1.0                   # both answers occur
+
+
+def test_each_kind_of_test_is_exercised():
+    # a hit of the table only, of an obstacle only, of the arm itself only (tables off, no obstacles)
+    home = wc.HOME[None]
+    assert jc.classify(fk_frames(home), ENV, 0.0, 0.0)[0] == jc.CLEAR
+    assert jc.classify(fk_frames(home), ENV, 0.0, 5.0)[0] == jc.HIT          # table raised above the arm
+    q = np.random.default_rng(1).uniform(-np.pi, np.pi, (4000, 6))
+    F = fk_frames(q)
+    selfhit = rb.self_hits(F, 0.0)
+    c = jc.classify(F, np.zeros((0, 2, 3)), 0.0, None)
+    assert selfhit.any() and not selfhit.all()
+    np.testing.assert_array_equal((c == jc.HIT)[c != jc.UNDECIDED], selfhit[c != jc.UNDECIDED])
+    only_env = rb.robot_hits(q, ENV, 0.0, table=None, F=F) & ~selfhit
+    assert only_env.any() and (c[only_env] != jc.HIT).all()
+    assert (jc.classify(F[only_env], ENV, 0.0, None) != jc.CLEAR).all()
+
+
+def test_axis_aligned_gripper_is_decided():
+    # a top-down gripper makes the separating-axis test's cross axes degenerate (R entries ~1e-16
+    # against the reference's 1e-12 padding): the relative band still decides them
+    q = wc.HOME + np.array([0.3, 0.2, -0.1, 0.0, 0.0, 0.4])
+    for dz in np.linspace(-0.4, 0.4, 81):
+        F = fk_frames(q[None])
+        box = F[0, 6, :3, 3] + np.array([[-0.05, -0.05, dz - 0.02], [0.05, 0.05, dz + 0.02]])
+        c = jc.classify(F, box[None], 0.01, None)
+        assert c[0] != jc.UNDECIDED
+        assert (c[0] == jc.HIT) == rb.robot_hits(q[None], box[None], 0.01, table=None, F=F)[0]
+
+
+def test_undecided_batch_falls_back_to_the_reference_bits(monkeypatch):
+    q = np.random.default_rng(2).uniform(-np.pi, np.pi, (300, 6))
+    ref = rb.robot_hits(q, ENV, 0.01, table=0.002)
+    np.testing.assert_array_equal(jc.robot_hits(q, ENV, 0.01, 0.002), ref)
+    calls = []
+    real = jc.fc.robot_hits
+    monkeypatch.setattr(jc, "classify", lambda F, *a: np.full(len(F), jc.UNDECIDED, np.int8))
+    monkeypatch.setattr(jc.fc, "robot_hits", lambda *a, **k: calls.append(1) or real(*a, **k))
+    np.testing.assert_array_equal(jc.robot_hits(q, ENV, 0.01, 0.002), ref)
+    assert calls == [1]
+
+
+def test_geometry_is_passed_not_frozen():
+    # Numba's cache would freeze module globals; the arm model travels as arguments
+    body, P0, P1, radii, *_ = jc.GEOMETRY
+    np.testing.assert_array_equal(body, rb.LINK_BODY)
+    np.testing.assert_array_equal(P0, rb._P0)
+    np.testing.assert_array_equal(radii, rb.LINK_RADII)
+    assert body.dtype == np.int64 and P0.flags.c_contiguous
