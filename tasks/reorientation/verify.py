@@ -2,7 +2,7 @@
 
 import sys
 
-from tasks.reorientation.selfassess.verify import main
+from tasks.reorientation.entry import run
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run("verify", "tasks.reorientation.selfassess.verify", "tables"))

@@ -18,7 +18,7 @@ from fapl_jax.errors import UserError
 from tasks.reorientation import clouds, learning
 
 ROOT = Path(__file__).resolve().parents[2]
-PLANNING = "trimesh,manifold3d,fcl,ompl,networkx"
+PLANNING = "trimesh,manifold3d,fcl,ompl,networkx,numba,llvmlite"
 BLOCKER = """
 import importlib.abc, os, runpy, sys
 BLOCK = set(os.environ["BLOCK"].split(","))
@@ -93,3 +93,14 @@ def test_missing_planning_stack_without_clouds_names_the_extra():
     r = subprocess.run([sys.executable, "-c", finder + code], cwd=ROOT, env=dict(os.environ, BLOCK=PLANNING),
                        capture_output=True, text=True, timeout=300)
     assert "USERERROR" in r.stdout and 'pip install -e ".[tables]"' in r.stdout, r.stderr[-2000:]
+
+
+@pytest.mark.parametrize("block, command, extras", [("numba", "generate", "tables"), ("fcl", "verify", "tables"),
+                                                    ("trimesh", "stats", "tables"), ("fcl", "execute", "tables,sim")])
+def test_each_command_without_its_extra_is_one_line(block, command, extras, tmp_path):
+    args = ["--split", "test", "--sample", "1"] if command == "execute" else ["--help"]   # execute imports lazily
+    r = _blocked(block, f"tasks.reorientation.{command}", *args, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines() == [
+        f'error: python -m tasks.reorientation.{command} needs {block} (the [{extras}] extra): '
+        f'pip install -e ".[{extras}]" -c requirements.lock']
