@@ -73,3 +73,14 @@ def test_geometry_is_passed_not_frozen():
     np.testing.assert_array_equal(P0, rb._P0)
     np.testing.assert_array_equal(radii, rb.LINK_RADII)
     assert body.dtype == np.int64 and P0.flags.c_contiguous
+
+
+def test_compiled_fk_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi, np.pi, (5000, 6))
+    q[:1000, 0], q[1000:2000, 3], q[2000:2100] = 0.0, -np.pi / 2, wc.HOME        # exact zeros and right angles
+    F = jc.fk_frames(q)
+    assert F.shape == (5000, 7, 4, 4) and F.dtype == np.float64
+    assert F.view(np.int64).tobytes() == fk_frames(q).view(np.int64).tobytes()   # zero signs included
+    assert jc.fk_frames(q[7]).shape == (7, 4, 4)
+    np.testing.assert_array_equal(jc.fk_frames(q[7]), fk_frames(q[7]))

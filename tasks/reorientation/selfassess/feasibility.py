@@ -35,7 +35,7 @@ import numpy as np
 
 from . import workcell as wc
 from .grasps import PREGRASP, grasp_settings_hash, object_grasps, pose_grasp_ok
-from .kinematics import fk_frames, ik
+from .kinematics import ik
 from .objects import ObjectModel, object_set_hash
 from .planning import PlannerConfig, PlanStats, interpolate, path_length, plan
 from .stable_poses import stable_poses
@@ -208,7 +208,7 @@ def _validity(mesh_hits, margins: wc.Margins = wc.PLAN):
     """A batched validity ``q [B, 6] -> [B]``: the exact NumPy robot checks, then ``mesh_hits(q, F)``
     (FCL, with FK frames ``F``) on the states that passed them."""
     def valid(q: np.ndarray) -> np.ndarray:
-        F = fk_frames(q)
+        F = wc.forward_frames(q)
         ok = ~wc.robot_env_collision(q, F, margins)
         if ok.any():
             idx = np.flatnonzero(ok)

@@ -18,11 +18,12 @@ arguments, not read as globals: Numba's on-disk cache would freeze globals.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from . import fastcheck as fc
+from . import kinematics as kin
 from . import robot as rb
-from .kinematics import fk_frames
 
 BAND = fc.BAND            # m^2, around squared-distance thresholds (see `fastcheck.BAND`)
 LIN_BAND = 1e-9           # m, around the table heights
@@ -32,6 +33,47 @@ HIT, CLEAR, UNDECIDED = 1, 0, 2
 GEOMETRY = (rb.LINK_BODY.astype(np.int64), np.ascontiguousarray(rb._P0), np.ascontiguousarray(rb._P1),
             rb.LINK_RADII.copy(), rb._NOT_BASE.copy(), np.ascontiguousarray(rb.GRIPPER_BOXES),
             rb._PA.astype(np.int64), rb._PB.astype(np.int64), rb._GL.astype(np.int64))
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's fma), as the BLAS kernel behind NumPy's 4x4 matmul computes."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
+@njit(cache=True, nogil=True)
+def _fk(q, a, d, alpha):
+    B = q.shape[0]
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    out = np.zeros((B, 7, 4, 4))
+    T = np.zeros((4, 4))
+    T[3, 3] = 1.0
+    for b in range(B):
+        for i in range(4):
+            out[b, 0, i, i] = 1.0
+        for j in range(6):
+            ct, st = np.cos(q[b, j]), np.sin(q[b, j])
+            T[0, 0], T[0, 1], T[0, 2], T[0, 3] = ct, -st * ca[j], st * sa[j], a[j] * ct
+            T[1, 0], T[1, 1], T[1, 2], T[1, 3] = st, ct * ca[j], -ct * sa[j], a[j] * st
+            T[2, 1], T[2, 2], T[2, 3] = sa[j], ca[j], d[j]
+            P = out[b, j]
+            for r in range(4):
+                for c in range(4):
+                    acc = _fma(P[r, 0], T[0, c], 0.0)
+                    acc = _fma(P[r, 1], T[1, c], acc)
+                    acc = _fma(P[r, 2], T[2, c], acc)
+                    out[b, j + 1, r, c] = _fma(P[r, 3], T[3, c], acc)
+    return out
+
+
+def fk_frames(q: np.ndarray) -> np.ndarray:
+    """`kinematics.fk_frames` bit for bit (zero signs too), compiled: ``q [B, 6]`` -> ``[B, 7, 4, 4]``.
+    NumPy's stacked 4x4 matmul runs its BLAS kernel's fused multiply-add chain over k = 0..3, and
+    its cos / sin are the C library's, which Numba calls too (tests/reorientation/test_jitcheck.py)."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    return _fk(q.reshape(-1, 6), kin.A, kin.D, kin.ALPHA).reshape(q.shape[:-1] + (7, 4, 4))
 
 
 @njit(cache=True, nogil=True)

@@ -86,6 +86,11 @@ def reference_checker(on: bool = True):
         REFERENCE_CHECKER = old
 
 
+def forward_frames(q: np.ndarray) -> np.ndarray:
+    """FK frames ``[B, 7, 4, 4]`` of ``q [B, 6]``: `kinematics.fk_frames`, compiled unless the reference checker is on."""
+    return (fk_frames if REFERENCE_CHECKER else jc.fk_frames)(q)
+
+
 def _link_segments(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (rb.link_segments if REFERENCE_CHECKER else fc.link_segments)(F)
 
@@ -93,7 +98,7 @@ def _link_segments(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def robot_env_collision(q: np.ndarray, frames: np.ndarray | None = None, margins: Margins = PLAN,
                         boxes: np.ndarray | None = None) -> np.ndarray:
     """Arm + gripper vs table, obstacles (default all) and itself for ``q [B, 6]`` -> colliding ``[B]`` bool."""
-    F = fk_frames(q) if frames is None else frames
+    F = forward_frames(q) if frames is None else frames
     return (rb.robot_hits if REFERENCE_CHECKER else jc.robot_hits)(q, ENV_BOXES[1:] if boxes is None else boxes, margins.body, table=margins.table, F=F)
 
 
@@ -209,7 +214,7 @@ class MeshChecker:
                         frames: np.ndarray | None = None) -> np.ndarray:
         """Arm links (and the gripper, with the grip margin, if ``gripper``) vs the object resting
         at ``W [4, 4]``, per ``q [B, 6]`` -> ``[B]`` bool."""
-        F = fk_frames(q) if frames is None else frames
+        F = forward_frames(q) if frames is None else frames
         near_l, near_g, p0, p1 = self._near(F, np.broadcast_to(W[:3, 3], (len(F), 3)),
                                             self.margins.grip if gripper else None)
         out = np.zeros(len(F), bool)
@@ -234,7 +239,7 @@ class MeshChecker:
         """Object held by grasp ``G`` (TCP in object frame) vs the obstacles and the arm links (body
         margin) and, unless ``table`` is None, the table top (its lowest hull vertex below ``table``),
         per ``q [B, 6]``. The gripper holding it is not checked against it."""
-        F = fk_frames(q) if frames is None else frames
+        F = forward_frames(q) if frames is None else frames
         W = F[:, 6] @ T_FLANGE_TCP @ np.linalg.inv(G)                         # [B, 4, 4] object poses
         out = np.zeros(len(q), bool)
         if table is not None:
