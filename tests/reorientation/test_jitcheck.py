@@ -84,3 +84,27 @@ def test_compiled_fk_is_numpys_bit_for_bit():
     assert F.view(np.int64).tobytes() == fk_frames(q).view(np.int64).tobytes()   # zero signs included
     assert jc.fk_frames(q[7]).shape == (7, 4, 4)
     np.testing.assert_array_equal(jc.fk_frames(q[7]), fk_frames(q[7]))
+
+
+def test_near_is_the_mesh_prefilter_and_fastchecks_segments():
+    from tasks.reorientation.selfassess import fastcheck as fc
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-np.pi, np.pi, (3000, 6))
+    F = fk_frames(q)
+    ctr = rng.uniform([-0.8, -0.6, 0.0], [0.0, 0.6, 0.6], (3000, 3))
+    rl2 = (rb.LINK_RADII + 0.01 + 0.08) ** 2
+    gh = rb.GRIPPER_BOXES[:, 1] + 0.002
+    got = jc.near(F, ctr, rl2, gh, 0.08 ** 2)
+    assert got is not None
+    near_l, near_g, p0, p1 = got
+    r0, r1 = fc.link_segments(F)
+    assert p0.tobytes() == np.ascontiguousarray(r0).tobytes() and p1.tobytes() == np.ascontiguousarray(r1).tobytes()
+    np.testing.assert_array_equal(near_l, wc._seg_point_d2(r0, r1, ctr[:, None]) < rl2)
+    R, gc = rb.gripper_frames(F)
+    np.testing.assert_array_equal(near_g, wc._obb_point_d2(R, gc, gh, ctr) < 0.08 ** 2)
+    assert near_l.any() and (~near_l).any() and near_g.any() and (~near_g).any()
+    _, no_grip, *_ = jc.near(F, ctr, rl2, None, 0.08 ** 2)
+    assert not no_grip.any()
+    # a centre exactly on a threshold is left to the NumPy path
+    d2 = wc._seg_point_d2(r0[:1], r1[:1], ctr[:1, None])
+    assert jc.near(F[:1], ctr[:1], d2[0], None, 0.0) is None

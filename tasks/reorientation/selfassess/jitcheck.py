@@ -29,6 +29,7 @@ BAND = fc.BAND            # m^2, around squared-distance thresholds (see `fastch
 LIN_BAND = 1e-9           # m, around the table heights
 REL_BAND = 1e-9           # relative, around the separating-axis inequalities (`_obb_aabb`)
 SLACK = 1e-9              # m, loosening of the bounding-box prefilters
+NEAR_BAND = 1e-10         # m^2, around the bounding-sphere prefilter of the mesh checks (`near`)
 HIT, CLEAR, UNDECIDED = 1, 0, 2
 GEOMETRY = (rb.LINK_BODY.astype(np.int64), np.ascontiguousarray(rb._P0), np.ascontiguousarray(rb._P1),
             rb.LINK_RADII.copy(), rb._NOT_BASE.copy(), np.ascontiguousarray(rb.GRIPPER_BOXES),
@@ -95,27 +96,35 @@ def _boxes_apart(alo, ahi, blo, bhi):
 
 
 @njit(cache=True, nogil=True)
-def _point_box_d2(p, lo, hi):
+def _point_box_d2(p0, c, d, lo, hi):
+    """Squared distance of the point ``p0 + c d`` to the box ``[lo, hi]``."""
     s = 0.0
     for i in range(3):
-        g = max(max(lo[i] - p[i], 0.0), p[i] - hi[i])
+        x = p0[i] + c * d[i]
+        g = max(max(lo[i] - x, 0.0), x - hi[i])
         s += g * g
     return s
 
 
 @njit(cache=True, nogil=True)
-def _seg_box_d2(p0, p1, lo, hi):
-    """`robot.seg_box_dist2` for one segment and box: the minimum over <= 7 pieces of one quadratic each."""
-    d = p1 - p0
-    ts = np.empty(8)
+def _seg_box_d2(p0, p1, lo, hi, w):
+    """`robot.seg_box_dist2` for one segment and box: the minimum over <= 7 pieces of one quadratic
+    each (``w``: scratch of 11 floats)."""
+    d, ts = w[:3], w[3:11]
+    for i in range(3):
+        d[i] = p1[i] - p0[i]
     ts[0], ts[7] = 0.0, 1.0
     for i in range(3):
         s = d[i] if abs(d[i]) > 1e-15 else 1e-15
         ts[1 + i] = min(max((lo[i] - p0[i]) / s, 0.0), 1.0)
         ts[4 + i] = min(max((hi[i] - p0[i]) / s, 0.0), 1.0)
-    ts.sort()
-    best = np.inf
-    pt = np.empty(3)
+    for i in range(1, 7):                           # insertion sort of the six cuts
+        x, j = ts[i], i - 1
+        while j >= 1 and ts[j] > x:
+            ts[j + 1] = ts[j]
+            j -= 1
+        ts[j + 1] = x
+    best = _point_box_d2(p0, 0.0, d, lo, hi)
     for k in range(7):
         ta, tb = ts[k], ts[k + 1]
         tm = 0.5 * (ta + tb)
@@ -129,23 +138,17 @@ def _seg_box_d2(p0, p1, lo, hi):
                 num -= (p0[i] - hi[i]) * d[i]
                 den += d[i] * d[i]
         t = min(max(num / den if den > 1e-18 else tm, ta), tb)
-        for c in (t, ta, tb):
-            for i in range(3):
-                pt[i] = p0[i] + c * d[i]
-            best = min(best, _point_box_d2(pt, lo, hi))
+        best = min(best, _point_box_d2(p0, t, d, lo, hi), _point_box_d2(p0, tb, d, lo, hi))
     return best
-
-
-@njit(cache=True, nogil=True)
-def _dot(x, y):
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
 @njit(cache=True, nogil=True)
 def _seg_seg_d2(p0, p1, q0, q1):
     """`robot.seg_seg_dist2` (Ericson 5.1.9) for one pair of segments."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, f, c, b = _dot(d1, d1), _dot(d2, d2), _dot(d2, r), _dot(d1, r), _dot(d1, d2)
+    a = e = f = c = b = 0.0
+    for i in range(3):
+        d1, d2, r = p1[i] - p0[i], q1[i] - q0[i], p0[i] - q0[i]
+        a, e, f, c, b = a + d1 * d1, e + d2 * d2, f + d2 * r, c + d1 * r, b + d1 * d2
     den = a * e - b * b
     s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-14 else 0.0
     t = (b * s + f) / (e if e > 1e-14 else 1.0)
@@ -157,7 +160,7 @@ def _seg_seg_d2(p0, p1, q0, q1):
     t = min(max(t, 0.0), 1.0)
     out = 0.0
     for i in range(3):
-        g = (p0[i] + s * d1[i]) - (q0[i] + t * d2[i])
+        g = (p0[i] + s * (p1[i] - p0[i])) - (q0[i] + t * (q1[i] - q0[i]))
         out += g * g
     return out
 
@@ -203,25 +206,37 @@ def _merge(state, res):
 
 
 @njit(cache=True, nogil=True)
-def _state(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL):
-    """One state's answer for its FK frames ``F [7, 4, 4]``: HIT, CLEAR or UNDECIDED."""
-    L, K = len(body), len(env)
-    p0, p1 = np.empty((L, 3)), np.empty((L, 3))
-    lo, hi = np.empty((L + 3, 3)), np.empty((L + 3, 3))
-    for k in range(L):
+def _segments(F, body, P0, P1, p0, p1):
+    """Capsule end points into ``p0, p1 [L, 3]`` for one state's frames ``F [7, 4, 4]``, in
+    `fastcheck.segments`' order of operations (its bits: `near` returns them)."""
+    for k in range(len(body)):
         T = F[body[k]]
         for i in range(3):
-            p0[k, i] = T[i, 0] * P0[k, 0] + T[i, 1] * P0[k, 1] + T[i, 2] * P0[k, 2] + T[i, 3]
-            p1[k, i] = T[i, 0] * P1[k, 0] + T[i, 1] * P1[k, 1] + T[i, 2] * P1[k, 2] + T[i, 3]
-            lo[k, i] = min(p0[k, i], p1[k, i]) - (radii[k] + margin)
-            hi[k, i] = max(p0[k, i], p1[k, i]) + (radii[k] + margin)
-    R = np.ascontiguousarray(F[6, :3, :3])
-    gc, gh = np.empty((3, 3)), gbox[:, 1] + margin
+            p0[k, i] = ((T[i, 0] * P0[k, 0] + T[i, 2] * P0[k, 2]) + T[i, 1] * P0[k, 1]) + T[i, 3]
+            p1[k, i] = ((T[i, 0] * P1[k, 0] + T[i, 2] * P1[k, 2]) + T[i, 1] * P1[k, 1]) + T[i, 3]
+
+
+@njit(cache=True, nogil=True)
+def _gripper(F, gbox, gh, gc, lo, hi):
+    """Gripper box centres ``gc [3, 3]`` and world AABBs (half extents ``gh [3, 3]``) into ``lo, hi [3, 3]``."""
     for g in range(3):
         for i in range(3):
-            gc[g, i] = R[i, 0] * gbox[g, 0, 0] + R[i, 1] * gbox[g, 0, 1] + R[i, 2] * gbox[g, 0, 2] + F[6, i, 3]
-            ext = abs(R[i, 0]) * gh[g, 0] + abs(R[i, 1]) * gh[g, 1] + abs(R[i, 2]) * gh[g, 2]
-            lo[L + g, i], hi[L + g, i] = gc[g, i] - ext, gc[g, i] + ext
+            gc[g, i] = F[6, i, 0] * gbox[g, 0, 0] + F[6, i, 1] * gbox[g, 0, 1] + F[6, i, 2] * gbox[g, 0, 2] + F[6, i, 3]
+            ext = abs(F[6, i, 0]) * gh[g, 0] + abs(F[6, i, 1]) * gh[g, 1] + abs(F[6, i, 2]) * gh[g, 2]
+            lo[g, i], hi[g, i] = gc[g, i] - ext, gc[g, i] + ext
+
+
+@njit(cache=True, nogil=True)
+def _state(F, env, margin, table, use_table, body, radii, not_base, gbox, PA, PB, GL, p0, p1, lo, hi, gc, gh, w):
+    """One state's answer for its FK frames ``F [7, 4, 4]`` (capsule ends ``p0, p1`` filled; the
+    rest scratch): HIT, CLEAR or UNDECIDED."""
+    L, K = len(body), len(env)
+    R = F[6]                                        # the flange rotation is R[:3, :3]
+    for k in range(L):
+        for i in range(3):
+            lo[k, i] = min(p0[k, i], p1[k, i]) - (radii[k] + margin)
+            hi[k, i] = max(p0[k, i], p1[k, i]) + (radii[k] + margin)
+    _gripper(F, gbox, gh, gc, lo[L:], hi[L:])
     st = CLEAR
     if use_table:
         for k in range(L):
@@ -238,7 +253,7 @@ def _state(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox
                 continue
             if k < L:
                 rk = radii[k] + margin
-                st = _merge(st, _classify(_seg_box_d2(p0[k], p1[k], env[e, 0], env[e, 1]), rk * rk, BAND))
+                st = _merge(st, _classify(_seg_box_d2(p0[k], p1[k], env[e, 0], env[e, 1], w), rk * rk, BAND))
             else:
                 st = _merge(st, _obb_aabb(R, gc[k - L], gh[k - L], env[e, 0], env[e, 1]))
     for n in range(len(PA)):
@@ -248,8 +263,10 @@ def _state(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox
         if not _boxes_apart(lo[i], hi[i], lo[j], hi[j]):
             thr = radii[i] + radii[j] + margin
             st = _merge(st, _classify(_seg_seg_d2(p0[i], p1[i], p0[j], p1[j]), thr * thr, BAND))
-    s0, s1 = np.empty(3), np.empty(3)
+    s0, s1, nh = w[11:14], w[14:17], w[17:20]
     for g in range(3):
+        for i in range(3):
+            nh[i] = -gh[g, i]
         for link in GL:
             if st == HIT:
                 return HIT
@@ -258,16 +275,73 @@ def _state(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox
             for i in range(3):                      # the segment in the box frame: R^T (p - gc)
                 s0[i] = R[0, i] * (p0[link, 0] - gc[g, 0]) + R[1, i] * (p0[link, 1] - gc[g, 1]) + R[2, i] * (p0[link, 2] - gc[g, 2])
                 s1[i] = R[0, i] * (p1[link, 0] - gc[g, 0]) + R[1, i] * (p1[link, 1] - gc[g, 1]) + R[2, i] * (p1[link, 2] - gc[g, 2])
-            st = _merge(st, _classify(_seg_box_d2(s0, s1, -gh[g], gh[g]), radii[link] ** 2, BAND))
+            st = _merge(st, _classify(_seg_box_d2(s0, s1, nh, gh[g], w), radii[link] ** 2, BAND))
     return st
 
 
 @njit(cache=True, nogil=True)
 def _states(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL):
+    L = len(body)
     out = np.empty(len(F), np.int8)
+    p0, p1, lo, hi = np.empty((L, 3)), np.empty((L, 3)), np.empty((L + 3, 3)), np.empty((L + 3, 3))
+    gc, gh, w = np.empty((3, 3)), gbox[:, 1] + margin, np.empty(20)
     for b in range(len(F)):
-        out[b] = _state(F[b], env, margin, table, use_table, body, P0, P1, radii, not_base, gbox, PA, PB, GL)
+        _segments(F[b], body, P0, P1, p0, p1)
+        out[b] = _state(F[b], env, margin, table, use_table, body, radii, not_base, gbox, PA, PB, GL,
+                        p0, p1, lo, hi, gc, gh, w)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _near_states(F, ctr, body, P0, P1, rl2, gbox, gh, rad2, with_grip, p0, p1, near_l, near_g):
+    """`workcell.MeshChecker._near` into ``p0, p1 [B, L, 3]``, ``near_l [B, L]``, ``near_g [B, 3]``;
+    False (outputs incomplete) as soon as a distance is within `NEAR_BAND` of its threshold."""
+    gc, lo, hi = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    for b in range(len(F)):
+        _segments(F[b], body, P0, P1, p0[b], p1[b])
+        c = ctr[b]
+        for k in range(len(body)):
+            dd = cd = 0.0
+            for i in range(3):
+                d = p1[b, k, i] - p0[b, k, i]
+                dd, cd = dd + d * d, cd + (c[i] - p0[b, k, i]) * d
+            t = min(max(cd / max(dd, 1e-18), 0.0), 1.0)
+            e2 = 0.0
+            for i in range(3):
+                e = p0[b, k, i] + t * (p1[b, k, i] - p0[b, k, i]) - c[i]
+                e2 += e * e
+            v = _classify(e2, rl2[k], NEAR_BAND)
+            if v == UNDECIDED:
+                return False
+            near_l[b, k] = v == HIT
+        if with_grip:
+            _gripper(F[b], gbox, gh, gc, lo, hi)
+            for g in range(3):
+                d2 = 0.0
+                for i in range(3):                  # the point in the box frame: R^T (c - gc)
+                    x = F[b, 6, 0, i] * (c[0] - gc[g, 0]) + F[b, 6, 1, i] * (c[1] - gc[g, 1]) + F[b, 6, 2, i] * (c[2] - gc[g, 2])
+                    x = max(abs(x) - gh[g, i], 0.0)
+                    d2 += x * x
+                v = _classify(d2, rad2, NEAR_BAND)
+                if v == UNDECIDED:
+                    return False
+                near_g[b, g] = v == HIT
+    return True
+
+
+def near(F: np.ndarray, ctr: np.ndarray, rl2: np.ndarray, gh: np.ndarray | None, rad2: float):
+    """`workcell.MeshChecker._near`'s answer ``(near_l [B, L], near_g [B, 3], p0, p1 [B, L, 3])`` for
+    frames ``F [B, 7, 4, 4]`` and object centres ``ctr [B, 3]`` (links within ``sqrt(rl2) [L]``,
+    gripper boxes of half extents ``gh [3, 3]`` (None: not asked) within ``sqrt(rad2)``), or None
+    where a distance is too close to its threshold to decide; ``p0, p1`` are `fastcheck`'s bits."""
+    F = np.ascontiguousarray(F, dtype=np.float64)
+    B, L = len(F), rb.NUM_LINKS
+    p0, p1, near_l, near_g = np.empty((B, L, 3)), np.empty((B, L, 3)), np.empty((B, L), bool), np.zeros((B, 3), bool)
+    body, P0, P1 = GEOMETRY[:3]
+    ok = _near_states(F, np.ascontiguousarray(ctr, dtype=np.float64), body, P0, P1, rl2, GEOMETRY[5],
+                      np.zeros((3, 3)) if gh is None else np.ascontiguousarray(gh, dtype=np.float64),
+                      float(rad2), gh is not None, p0, p1, near_l, near_g)
+    return (near_l, near_g, p0, p1) if ok else None
 
 
 def classify(F: np.ndarray, env_boxes: np.ndarray, margin: float, table: float | None = 0.0) -> np.ndarray:

@@ -194,8 +194,13 @@ class MeshChecker:
     def _near(self, F: np.ndarray, ctr: np.ndarray, gripper_margin: float | None):
         """Conservative prefilter: links ``[B, L]`` and gripper boxes ``[B, 3]`` whose grown volume
         reaches the object's bounding sphere about ``ctr [B, 3]``."""
-        p0, p1 = _link_segments(F)
         rl = rb.LINK_RADII + self.margins.body + self.radius
+        if not REFERENCE_CHECKER:
+            gh = None if gripper_margin is None else GRIPPER_BOXES[:, 1] + gripper_margin
+            got = jc.near(F, ctr, rl ** 2, gh, self.radius ** 2)
+            if got is not None:
+                return got
+        p0, p1 = _link_segments(F)
         near_l = _seg_point_d2(p0, p1, ctr[:, None]) < rl ** 2
         if gripper_margin is None:
             return near_l, np.zeros((len(F), 3), bool), p0, p1
