@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -25,7 +26,15 @@ Valid = Callable[[np.ndarray], np.ndarray]
 def interpolate(q0: np.ndarray, q1: np.ndarray, resolution: float = RESOLUTION) -> np.ndarray:
     """States ``[n, 6]`` from ``q0`` to ``q1`` (both included), no joint stepping more than ``resolution``."""
     n = max(int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)), 1) + 1
-    return q0 + np.linspace(0.0, 1.0, n)[:, None] * (q1 - q0)
+    return q0 + _fractions(n) * (q1 - q0)
+
+
+@lru_cache(maxsize=512)
+def _fractions(n: int) -> np.ndarray:
+    """``linspace(0, 1, n)[:, None]``, read-only (the planner asks for the same few lengths thousands of times)."""
+    f = np.linspace(0.0, 1.0, n)[:, None]
+    f.flags.writeable = False
+    return f
 
 
 COARSE = 8

@@ -17,7 +17,7 @@ grasp sits 3 mm above the table, between the fingers of the open gripper).
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import fcl
 import numpy as np
@@ -161,6 +161,7 @@ class MeshChecker:
     grip: list                    # [3] gripper boxes grown by the grip margin
     grip_body: list               # [3] gripper boxes grown by the body margin
     env: list                     # [K] obstacle boxes grown by the body margin (index 0 = table, unused)
+    grasp_inverses: dict = field(default_factory=dict, repr=False)   # G.tobytes() -> inv(G): a plan asks for a few grasps thousands of times
 
     @staticmethod
     def build(mesh, margins: Margins = PLAN) -> "MeshChecker":
@@ -245,7 +246,10 @@ class MeshChecker:
         margin) and, unless ``table`` is None, the table top (its lowest hull vertex below ``table``),
         per ``q [B, 6]``. The gripper holding it is not checked against it."""
         F = forward_frames(q) if frames is None else frames
-        W = F[:, 6] @ T_FLANGE_TCP @ np.linalg.inv(G)                         # [B, 4, 4] object poses
+        key = G.tobytes()
+        if key not in self.grasp_inverses:
+            self.grasp_inverses[key] = np.linalg.inv(G)
+        W = F[:, 6] @ T_FLANGE_TCP @ self.grasp_inverses[key]                # [B, 4, 4] object poses
         out = np.zeros(len(q), bool)
         if table is not None:
             z = np.einsum("bj,vj->bv", W[:, 2, :3], self.vertices) + W[:, 2, 3][:, None]
