@@ -3,8 +3,9 @@
     python benchmarks/tables.py --num-samples 10                       # built-in objects, test split
     python benchmarks/tables.py --num-samples 6 --scan runs/scan16k   # a ~16k-face "scanned" mesh
 
-Each sample is generated twice in this process, once with the reference checker
-(`robot.robot_hits`, `workcell.REFERENCE_CHECKER = True`) and once with `fastcheck`, alternating
+Each sample is generated twice in this process, once with the reference checker (NumPy:
+`robot.robot_hits`, `kinematics.fk_frames` and the mesh prefilter's own code, i.e.
+`workcell.REFERENCE_CHECKER = True`) and once with the planner's (`jitcheck`, compiled), alternating
 so that both see the same machine load; CPU time is `time.process_time` of the job (the per-object
 setup, stable poses and grasp sets, is built once before and not counted). The table and plans
 arrays of the two runs must be equal (timings aside: CPU seconds and the count of OMPL's

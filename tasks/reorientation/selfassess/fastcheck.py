@@ -1,5 +1,9 @@
 """The arm + gripper collision answers of `robot.robot_hits`, bit for bit, in far fewer NumPy calls.
 
+Since `jitcheck` (compiled) answers the planner's calls, this module answers the rare call that
+`jitcheck` leaves undecided (a distance within rounding bands of its threshold) and gives the
+capsule end points of the NumPy path.
+
 Speed trick module (issue 20): the planner asks `robot_hits` ~2,500 times per sample, mostly with
 10-200 states, so NumPy's per-call cost dominates; `np.einsum` alone took a third of it. Measured
 (`python benchmarks/tables.py`, same samples, both checkers in one run, loaded 2-core machine):
