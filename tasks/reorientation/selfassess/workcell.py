@@ -69,9 +69,10 @@ CERT = Margins(body=0.002, table=0.0)
 LIFT_TABLE_TOL = 0.001        # a carried object leaving / reaching the table may dip this far below z = 0
 
 
-# False: the planner's checks use `jitcheck` (the same answers, compiled per state; `fastcheck`
-# where it cannot decide) and `fastcheck`'s segments (the same bits, fewer NumPy calls);
-# True: the reference `robot.robot_hits` / `robot.link_segments` (benchmarks/tables.py compares them)
+# False: the planner's checks use `jitcheck` (the same answers, compiled: arm checks, FK and the
+# mesh prefilter; NumPy where it cannot decide) and `fastcheck`'s segments (the same bits);
+# True: the NumPy reference (`robot.robot_hits`, `robot.link_segments`, `kinematics.fk_frames`,
+# `MeshChecker._near`'s own code); benchmarks/tables.py compares the two
 REFERENCE_CHECKER = False
 
 
