@@ -6,10 +6,12 @@
 Each sample is generated twice in this process, once with the reference checker (NumPy:
 `robot.robot_hits`, `kinematics.fk_frames` and the mesh prefilter's own code, i.e.
 `workcell.REFERENCE_CHECKER = True`) and once with the planner's (`jitcheck`, compiled), alternating
-so that both see the same machine load; CPU time is `time.process_time` of the job (the per-object
-setup, stable poses and grasp sets, is built once before and not counted). The table and plans
-arrays of the two runs must be equal (timings aside: CPU seconds and the count of OMPL's
-wall-clock guard, which a loaded machine can trip), or the benchmark fails. ``--scan DIR`` writes
+so that both see the same machine load; CPU time is `time.process_time` of the job (the
+per-object setup, stable poses and grasp sets, is built once before and not counted, and so is
+compiling the Numba kernels, ~10 s once per source change, or loading them from their cache:
+both reported apart). The table and plans arrays of the two runs must be equal (timings aside:
+CPU seconds and the count of OMPL's wall-clock guard, which a loaded machine can trip), or the
+benchmark fails. ``--scan DIR`` writes
 a subdivided, noise-perturbed mug with open UV seams (duplicated seam vertices, as a
 scanner's OBJ export has them) to ``DIR/scan16k.obj`` and uses that folder as ``--objects``. The
 last line printed is one JSON object.
@@ -28,6 +30,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from tasks.reorientation.selfassess import feasibility as fz  # noqa: E402
+from tasks.reorientation.selfassess import jitcheck as jc  # noqa: E402
 from tasks.reorientation.selfassess import workcell as wc  # noqa: E402
 from tasks.reorientation.selfassess.objects import OBJECT_NAMES, get_objects  # noqa: E402
 from tasks.reorientation.selfassess.tables import samples_to_plans, samples_to_table  # noqa: E402
@@ -103,6 +106,9 @@ def main() -> None:
     for k in sorted(used):
         fz.object_data(objects[k])
     setup = time.process_time() - t0
+    t0 = time.process_time()
+    jc.warm()                                     # once per process (a cache load once the cache exists)
+    compile_s = time.process_time() - t0
     runs = {"old": [], "new": []}
     for i in range(a.start, a.start + a.num_samples):
         for name, ref in (("old", True), ("new", False)):
@@ -118,7 +124,7 @@ def main() -> None:
            "per_sample_new": [round(s.seconds, 3) for s in runs["new"]],
            "guard_hits_old": sum(s.stats.guard_hits for s in runs["old"]),
            "guard_hits_new": sum(s.stats.guard_hits for s in runs["new"]),
-           "object_setup_cpu_s": setup, "arrays_equal": not bad, "differing_arrays": bad}
+           "object_setup_cpu_s": setup, "jit_compile_or_load_cpu_s": compile_s, "arrays_equal": not bad, "differing_arrays": bad}
     print(json.dumps(out))
     sys.stdout.flush()
     if bad:

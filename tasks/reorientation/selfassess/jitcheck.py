@@ -366,3 +366,11 @@ def robot_hits(q: np.ndarray, env_boxes: np.ndarray, margin: float, table: float
     if (c == UNDECIDED).any():
         return fc.robot_hits(q, env_boxes, margin, table, F)
     return c == HIT
+
+
+def warm() -> None:
+    """Compile (or load from Numba's on-disk cache) every kernel here, on one home state."""
+    q = np.array([[0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0]])
+    F = fk_frames(q)
+    classify(F, np.zeros((1, 2, 3)), 0.0, 0.0)
+    near(F, F[:, 6, :3, 3], np.ones(rb.NUM_LINKS), rb.GRIPPER_BOXES[:, 1], 1.0)
