@@ -66,6 +66,12 @@ def test_undecided_batch_falls_back_to_the_reference_bits(monkeypatch):
     assert calls == [1]
 
 
+def test_warm_compiles_every_kernel():
+    jc.warm()
+    for kernel in (jc._fk, jc._states, jc._near_states):
+        assert kernel.signatures                        # compiled (or loaded from the cache) for float64 input
+
+
 def test_geometry_is_passed_not_frozen():
     # Numba's cache would freeze module globals; the arm model travels as arguments
     body, P0, P1, radii, *_ = jc.GEOMETRY
