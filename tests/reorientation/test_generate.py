@@ -55,7 +55,7 @@ def test_resume_and_workers_give_the_same_table(runs):
         assert key in entry
     for key in ("object_names", "object_set_hash", "versions", "reason_codes", "generator_version"):
         assert key in ma
-    assert len(ma["object_names"]) == 21 and ma["versions"]["ompl"]
+    assert len(ma["object_names"]) == 21 and ma["versions"]["ompl"] and ma["versions"]["numba"]
 
 
 def test_table_semantics(runs):

@@ -308,7 +308,7 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
 def _versions() -> dict:
     import importlib.metadata as md
     out = {"python": platform.python_version()}
-    for pkg in ("numpy", "trimesh", "manifold3d", "python-fcl", "ompl", "scipy"):
+    for pkg in ("numpy", "trimesh", "manifold3d", "python-fcl", "ompl", "scipy", "numba"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
