@@ -96,11 +96,16 @@ def test_missing_planning_stack_without_clouds_names_the_extra():
 
 
 @pytest.mark.parametrize("block, command, extras", [("numba", "generate", "tables"), ("fcl", "verify", "tables"),
-                                                    ("trimesh", "stats", "tables"), ("fcl", "execute", "tables,sim")])
+                                                    ("trimesh", "stats", "tables"), ("fcl", "execute", "tables,sim"),
+                                                    ("ompl", "generate", "tables")])
 def test_each_command_without_its_extra_is_one_line(block, command, extras, tmp_path):
-    args = ["--split", "test", "--sample", "1"] if command == "execute" else ["--help"]   # execute imports lazily
+    # real runs where a package is imported late: execute's after its mujoco check, OMPL in the
+    # generator's workers (it checks for OMPL before it plans or writes)
+    args = {"execute": ["--split", "test", "--sample", "1"],
+            "generate": ["--split", "test", "--num-samples", "1", "--out", str(tmp_path / "o")]}.get(command, ["--help"])
     r = _blocked(block, f"tasks.reorientation.{command}", *args, timeout=300)
     assert r.returncode == 2, r.stderr[-2000:]
     assert r.stderr.strip().splitlines() == [
         f'error: python -m tasks.reorientation.{command} needs {block} (the [{extras}] extra): '
         f'pip install -e ".[{extras}]" -c requirements.lock']
+    assert not (tmp_path / "o").exists()

@@ -94,6 +94,9 @@ def check_args(a: argparse.Namespace) -> None:
     if a.backend == "ray":
         from .ray_backend import check_flags
         check_flags(a)          # Ray importable, --ray-address answering
+    import importlib.util
+    if importlib.util.find_spec("ompl") is None:                  # imported lazily, in the workers
+        raise ModuleNotFoundError("No module named 'ompl'", name="ompl")
     cc.input_dir("--objects", a.objects, (), "pass a folder of .obj/.stl meshes")
     for flag, value in (("--out", a.out), ("--cache", a.cache), ("--final-dir", a.final_dir)):
         if value is not None:
