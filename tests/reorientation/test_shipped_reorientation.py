@@ -40,17 +40,19 @@ def test_checkpoints_load_and_pi0_reproduces_its_test_accuracy():
     assert np.isfinite(c_ref) and c_ref > 0
 
 
-def test_shipped_physics_outcomes_load_and_cover_every_test_plan():
-    """data/reorientation/physics: the test outcomes match the shipped tables' sha256, cover
+@pytest.mark.parametrize("split, plans", [("test", 1484), ("train", 22980)])
+def test_shipped_physics_outcomes_load_and_cover_every_plan(split, plans):
+    """data/reorientation/physics: each split's outcomes match the shipped tables' sha256, cover
     every passing candidate, and agree with the agreement their manifest states."""
     from tasks.reorientation.physics import labels
 
     folder = learning.REPO / labels.PHYSICS
     if not (folder / "manifest.json").is_file():
         pytest.skip("no shipped physics outcomes (python -m tasks.reorientation.execute --outcomes)")
-    entry = json.loads((folder / "manifest.json").read_text())["splits"]["test"]
-    outcomes = labels.load_outcomes(str(folder), "test", str(learning.TABLES))
-    table, _ = learning.load_tables(str(learning.TABLES), "test")
+    entry = json.loads((folder / "manifest.json").read_text())["splits"][split]
+    outcomes = labels.load_outcomes(str(folder), split, str(learning.TABLES))
+    table, _ = learning.load_tables(str(learning.TABLES), split)
+    assert entry["plans_total"] == plans and entry["sample"] is None
     phys = labels.physics_labels(table, outcomes)
     assert outcomes["executed"].all() and entry["plans_executed"] == len(outcomes["executed"])
     assert int(phys.sum()) == entry["succeeded"] == int(outcomes["success"].sum())
