@@ -234,6 +234,13 @@ def _gripper(F, gbox, gh, gc, lo, hi):
 
 
 @njit(cache=True, nogil=True)
+def _to_box_frame(R, c, p, out):
+    """``out = R[:3, :3]^T (p - c)``: a point in the frame of a gripper box centred at ``c``."""
+    for i in range(3):
+        out[i] = R[0, i] * (p[0] - c[0]) + R[1, i] * (p[1] - c[1]) + R[2, i] * (p[2] - c[2])
+
+
+@njit(cache=True, nogil=True)
 def _state(F, env, margin, table, use_table, body, radii, not_base, gbox, PA, PB, GL, p0, p1, lo, hi, gc, gh, w):
     """One state's answer for its FK frames ``F [7, 4, 4]`` (capsule ends ``p0, p1`` filled; the
     rest scratch): HIT, CLEAR or UNDECIDED."""
@@ -279,9 +286,8 @@ def _state(F, env, margin, table, use_table, body, radii, not_base, gbox, PA, PB
                 return HIT
             if _boxes_apart(lo[link], hi[link], lo[L + g], hi[L + g]):
                 continue
-            for i in range(3):                      # the segment in the box frame: R^T (p - gc)
-                s0[i] = R[0, i] * (p0[link, 0] - gc[g, 0]) + R[1, i] * (p0[link, 1] - gc[g, 1]) + R[2, i] * (p0[link, 2] - gc[g, 2])
-                s1[i] = R[0, i] * (p1[link, 0] - gc[g, 0]) + R[1, i] * (p1[link, 1] - gc[g, 1]) + R[2, i] * (p1[link, 2] - gc[g, 2])
+            _to_box_frame(R, gc[g], p0[link], s0)    # the segment in the box frame
+            _to_box_frame(R, gc[g], p1[link], s1)
             st = _merge(st, _classify(_seg_box_d2(s0, s1, nh, gh[g], w), radii[link] ** 2, BAND))
     return st
 
@@ -303,7 +309,7 @@ def _states(F, env, margin, table, use_table, body, P0, P1, radii, not_base, gbo
 def _near_states(F, ctr, body, P0, P1, rl2, gbox, gh, rad2, with_grip, p0, p1, near_l, near_g):
     """`workcell.MeshChecker._near` into ``p0, p1 [B, L, 3]``, ``near_l [B, L]``, ``near_g [B, 3]``;
     False (outputs incomplete) as soon as a distance is within `NEAR_BAND` of its threshold."""
-    gc, lo, hi = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    gc, lo, hi, w = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     for b in range(len(F)):
         _segments(F[b], body, P0, P1, p0[b], p1[b])
         c = ctr[b]
@@ -324,10 +330,10 @@ def _near_states(F, ctr, body, P0, P1, rl2, gbox, gh, rad2, with_grip, p0, p1, n
         if with_grip:
             _gripper(F[b], gbox, gh, gc, lo, hi)
             for g in range(3):
+                _to_box_frame(F[b, 6], gc[g], c, w)    # the centre in the box frame
                 d2 = 0.0
-                for i in range(3):                  # the point in the box frame: R^T (c - gc)
-                    x = F[b, 6, 0, i] * (c[0] - gc[g, 0]) + F[b, 6, 1, i] * (c[1] - gc[g, 1]) + F[b, 6, 2, i] * (c[2] - gc[g, 2])
-                    x = max(abs(x) - gh[g, i], 0.0)
+                for i in range(3):
+                    x = max(abs(w[i]) - gh[g, i], 0.0)
                     d2 += x * x
                 v = _classify(d2, rad2, NEAR_BAND)
                 if v == UNDECIDED:

@@ -162,7 +162,8 @@ class MeshChecker:
     grip: list                    # [3] gripper boxes grown by the grip margin
     grip_body: list               # [3] gripper boxes grown by the body margin
     env: list                     # [K] obstacle boxes grown by the body margin (index 0 = table, unused)
-    grasp_inverses: dict = field(default_factory=dict, repr=False)   # G.tobytes() -> inv(G): a plan asks for a few grasps thousands of times
+    # G.tobytes() -> inv(G): a sample's checks ask for the same few grasps thousands of times
+    grasp_inverses: dict = field(default_factory=dict, repr=False)
 
     @staticmethod
     def build(mesh, margins: Margins = PLAN) -> "MeshChecker":
