@@ -90,6 +90,15 @@ def test_compiled_fk_is_numpys_bit_for_bit():
     assert F.view(np.int64).tobytes() == fk_frames(q).view(np.int64).tobytes()   # zero signs included
     assert jc.fk_frames(q[7]).shape == (7, 4, 4)
     np.testing.assert_array_equal(jc.fk_frames(q[7]), fk_frames(q[7]))
+    assert jc.fk_exact()
+
+
+def test_fk_falls_back_to_numpy_where_the_probe_differs(monkeypatch):
+    monkeypatch.setattr(jc, "_FK_EXACT", False)
+    calls = []
+    monkeypatch.setattr(jc.kin, "fk_frames", lambda q: calls.append(len(q)) or fk_frames(q))
+    q = np.random.default_rng(5).uniform(-np.pi, np.pi, (9, 6))
+    assert jc.fk_frames(q).tobytes() == fk_frames(q).tobytes() and calls == [9]
 
 
 def test_near_is_the_mesh_prefilter_and_fastchecks_segments():

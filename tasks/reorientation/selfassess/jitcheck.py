@@ -76,10 +76,28 @@ def _fk(q, a, d, alpha):
     return out
 
 
+_FK_EXACT: bool | None = None      # whether `_fk` gives NumPy's bits here (probed on first use)
+
+
+def fk_exact() -> bool:
+    """Whether the compiled FK equals `kinematics.fk_frames` byte for byte on 64 probe states
+    (random, exact zeros, right angles). It rests on how this machine's BLAS kernel sums a 4x4
+    product and on the C library's cos / sin; elsewhere `fk_frames` falls back to NumPy."""
+    global _FK_EXACT
+    if _FK_EXACT is None:
+        q = np.random.default_rng(0).uniform(-np.pi, np.pi, (64, 6))
+        q[:8], q[8:16, 1::2] = 0.0, -np.pi / 2
+        _FK_EXACT = _fk(q, kin.A, kin.D, kin.ALPHA).tobytes() == kin.fk_frames(q).tobytes()
+    return _FK_EXACT
+
+
 def fk_frames(q: np.ndarray) -> np.ndarray:
     """`kinematics.fk_frames` bit for bit (zero signs too), compiled: ``q [B, 6]`` -> ``[B, 7, 4, 4]``.
     NumPy's stacked 4x4 matmul runs its BLAS kernel's fused multiply-add chain over k = 0..3, and
-    its cos / sin are the C library's, which Numba calls too (tests/reorientation/test_jitcheck.py)."""
+    its cos / sin are the C library's, which Numba calls too; where a probe says otherwise
+    (`fk_exact`), this is NumPy's own FK (tests/reorientation/test_jitcheck.py)."""
+    if not fk_exact():
+        return kin.fk_frames(q)
     q = np.ascontiguousarray(q, dtype=np.float64)
     return _fk(q.reshape(-1, 6), kin.A, kin.D, kin.ALPHA).reshape(q.shape[:-1] + (7, 4, 4))
 
