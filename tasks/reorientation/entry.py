@@ -9,6 +9,12 @@ import sys
 OURS = ("tasks", "fapl_jax")
 
 
+def missing_extra(command: str, package: str, extras: str) -> str:
+    """The one-line message (without ``error: ``) for ``package`` of the ``[extras]`` extra missing."""
+    return (f"python -m tasks.reorientation.{command} needs {package} (the [{extras}] extra): "
+            f"pip install -e \".[{extras}]\" -c requirements.lock")
+
+
 def run(command: str, module: str, extras: str) -> int:
     """``python -m tasks.reorientation.<command>``: import ``module`` and return its ``main()``; a
     third-party ModuleNotFoundError (at import or inside ``main``) prints one line with the
@@ -18,6 +24,5 @@ def run(command: str, module: str, extras: str) -> int:
     except ModuleNotFoundError as exc:
         if not exc.name or exc.name.split(".")[0] in OURS:
             raise
-        print(f"error: python -m tasks.reorientation.{command} needs {exc.name.split('.')[0]} (the [{extras}] "
-              f"extra): pip install -e \".[{extras}]\" -c requirements.lock", file=sys.stderr)
+        print(f"error: {missing_extra(command, exc.name.split('.')[0], extras)}", file=sys.stderr)
         return 2

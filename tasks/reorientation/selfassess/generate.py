@@ -96,7 +96,8 @@ def check_args(a: argparse.Namespace) -> None:
         check_flags(a)          # Ray importable, --ray-address answering
     import importlib.util
     if importlib.util.find_spec("ompl") is None:                  # imported lazily, in the workers
-        raise ModuleNotFoundError("No module named 'ompl'", name="ompl")
+        from tasks.reorientation.entry import missing_extra
+        raise UserError(missing_extra("generate", "ompl", "tables"))
     cc.input_dir("--objects", a.objects, (), "pass a folder of .obj/.stl meshes")
     for flag, value in (("--out", a.out), ("--cache", a.cache), ("--final-dir", a.final_dir)):
         if value is not None:

@@ -24,6 +24,8 @@ as globals: Numba's on-disk cache would freeze globals.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
@@ -38,9 +40,25 @@ REL_BAND = 1e-9           # relative, around the separating-axis inequalities (`
 SLACK = 1e-9              # m, loosening of the bounding-box prefilters
 NEAR_BAND = 1e-10         # m^2, around the bounding-sphere prefilter of the mesh checks (`near`)
 HIT, CLEAR, UNDECIDED = 1, 0, 2
-GEOMETRY = (rb.LINK_BODY.astype(np.int64), np.ascontiguousarray(rb._P0), np.ascontiguousarray(rb._P1),
-            rb.LINK_RADII.copy(), rb._NOT_BASE.copy(), np.ascontiguousarray(rb.GRIPPER_BOXES),
-            rb._PA.astype(np.int64), rb._PB.astype(np.int64), rb._GL.astype(np.int64))
+
+
+class Geometry(NamedTuple):
+    """The arm model as the kernels take it (arguments, in this order: see the module docstring)."""
+
+    body: np.ndarray        # [L] int64: the DH frame each capsule moves with
+    P0: np.ndarray          # [L, 3] capsule end points in their body frames
+    P1: np.ndarray
+    radii: np.ndarray       # [L]
+    not_base: np.ndarray    # [L] bool: capsules in the table test
+    gbox: np.ndarray        # [3, 2, 3] gripper boxes (centre, half extents), flange frame
+    PA: np.ndarray          # [P] int64: self pairs
+    PB: np.ndarray
+    GL: np.ndarray          # [G] int64: links checked against the gripper boxes
+
+
+GEOMETRY = Geometry(rb.LINK_BODY.astype(np.int64), np.ascontiguousarray(rb._P0), np.ascontiguousarray(rb._P1),
+                    rb.LINK_RADII.copy(), rb._NOT_BASE.copy(), np.ascontiguousarray(rb.GRIPPER_BOXES),
+                    rb._PA.astype(np.int64), rb._PB.astype(np.int64), rb._GL.astype(np.int64))
 
 
 @intrinsic
@@ -368,8 +386,8 @@ def near(F: np.ndarray, ctr: np.ndarray, rl2: np.ndarray, gh: np.ndarray | None,
     F = np.ascontiguousarray(F, dtype=np.float64)
     B, L = len(F), rb.NUM_LINKS
     p0, p1, near_l, near_g = np.empty((B, L, 3)), np.empty((B, L, 3)), np.empty((B, L), bool), np.zeros((B, 3), bool)
-    body, P0, P1 = GEOMETRY[:3]
-    ok = _near_states(F, np.ascontiguousarray(ctr, dtype=np.float64), body, P0, P1, rl2, GEOMETRY[5],
+    G = GEOMETRY
+    ok = _near_states(F, np.ascontiguousarray(ctr, dtype=np.float64), G.body, G.P0, G.P1, rl2, G.gbox,
                       np.zeros((3, 3)) if gh is None else np.ascontiguousarray(gh, dtype=np.float64),
                       float(rad2), gh is not None, p0, p1, near_l, near_g)
     return (near_l, near_g, p0, p1) if ok else None

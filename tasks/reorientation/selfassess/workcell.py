@@ -198,17 +198,17 @@ class MeshChecker:
         """Conservative prefilter: links ``[B, L]`` and gripper boxes ``[B, 3]`` whose grown volume
         reaches the object's bounding sphere about ``ctr [B, 3]``."""
         rl = rb.LINK_RADII + self.margins.body + self.radius
+        gh = None if gripper_margin is None else GRIPPER_BOXES[:, 1] + gripper_margin
         if not REFERENCE_CHECKER:
-            gh = None if gripper_margin is None else GRIPPER_BOXES[:, 1] + gripper_margin
             got = jc.near(F, ctr, rl ** 2, gh, self.radius ** 2)
             if got is not None:
                 return got
         p0, p1 = _link_segments(F)
         near_l = _seg_point_d2(p0, p1, ctr[:, None]) < rl ** 2
-        if gripper_margin is None:
+        if gh is None:
             return near_l, np.zeros((len(F), 3), bool), p0, p1
         R, gc = rb.gripper_frames(F)
-        near_g = _obb_point_d2(R, gc, GRIPPER_BOXES[:, 1] + gripper_margin, ctr) < self.radius ** 2
+        near_g = _obb_point_d2(R, gc, gh, ctr) < self.radius ** 2
         return near_l, near_g, p0, p1
 
     def _links_hit(self, p0, p1, ks) -> bool:
