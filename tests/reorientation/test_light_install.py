@@ -109,3 +109,13 @@ def test_each_command_without_its_extra_is_one_line(block, command, extras, tmp_
         f'error: python -m tasks.reorientation.{command} needs {block} (the [{extras}] extra): '
         f'pip install -e ".[{extras}]" -c requirements.lock']
     assert not (tmp_path / "o").exists()
+
+
+def test_generate_run_directly_without_ompl_is_the_same_line(tmp_path):
+    # `python -m tasks.reorientation.selfassess.generate` is the same command without the entry shim
+    r = _blocked("ompl", "tasks.reorientation.selfassess.generate", "--split", "test", "--num-samples", "1",
+                 "--out", str(tmp_path / "o"), timeout=300)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        'error: python -m tasks.reorientation.generate needs ompl (the [tables] extra): '
+        'pip install -e ".[tables]" -c requirements.lock']
+    assert not (tmp_path / "o").exists()

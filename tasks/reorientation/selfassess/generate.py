@@ -95,7 +95,11 @@ def check_args(a: argparse.Namespace) -> None:
         from .ray_backend import check_flags
         check_flags(a)          # Ray importable, --ray-address answering
     import importlib.util
-    if importlib.util.find_spec("ompl") is None:                  # imported lazily, in the workers
+    try:                                       # OMPL is imported lazily, in the workers
+        ompl_found = importlib.util.find_spec("ompl") is not None
+    except ModuleNotFoundError:                # an import hook that refuses it (the light-install test's)
+        ompl_found = False
+    if not ompl_found:
         from tasks.reorientation.entry import missing_extra
         raise UserError(missing_extra("generate", "ompl", "tables"))
     cc.input_dir("--objects", a.objects, (), "pass a folder of .obj/.stl meshes")
