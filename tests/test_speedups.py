@@ -57,3 +57,56 @@ def test_two_stage_evaluation_gives_the_one_pass_rollouts(monkeypatch, num_passi
 def test_bucket_sizes_are_few_and_cover_n():
     assert [speedups._bucket(n) for n in (0, 8, 9, 13, 17, 25, 33, 49, 65, 97, 1500, 3000)] == \
         [8, 8, 12, 16, 24, 32, 48, 64, 96, 128, 1536, 3072]
+
+
+def _localization_methods(size: int, channels: int, obs0: dict) -> dict:
+    """Every localization head (random params, 2 seeds) and the baselines, SP-k included."""
+    from tasks.localization import task as loc
+
+    methods = {"LPRE": evaluation.Method(policies.learned_then_random(), None, False, 2),
+               "SP": evaluation.Method(policies.sorting_policy(), None, False, 1),
+               "SP-k": evaluation.Method(policies.eliminating_policy(), None, False, 1)}
+    for i, name in enumerate(loc.FA_METHODS):
+        qf = loc.fa_qfunction(name, size, channels)
+        keys = jax.random.split(jax.random.PRNGKey(10 + i), 2)
+        params = jax.vmap(lambda k: qf.init(k, obs0))(keys)
+        params = jax.tree_util.tree_map(  # non-zero gates and encoders: the memory matters
+            lambda x: x + 0.3 * jax.random.normal(jax.random.PRNGKey(i), x.shape), params)
+        methods[name] = evaluation.Method(loc.fa_greedy(name, size, channels), params, True, 2)
+    return methods
+
+
+def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch):
+    """Localization's heads (FMP-1, FMP-1.5, recurrent FMP-2) trial by trial on the episodes
+    still going, beside LPRE, SP and SP-k in one pass: every array equals
+    `evaluation.run_methods`'s at k = 3 and 5. Shrinking batches, padding (n = 37) and heads
+    that fail every trial on some samples are all in it; k = 5 compiles no new selection."""
+    from tasks.localization import task as loc
+
+    size, channels, n = 16, 4, 37
+    rng = np.random.default_rng(0)
+    samples = loc.make_samples(rng.normal(size=(n, size, size, channels)).astype(np.float16),
+                               rng.normal(size=(n, size * size)).astype(np.float32),
+                               rng.integers(0, size, (n, 2)))
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    widths, select = [], speedups._select
+    select.clear_cache()  # another test in this worker may have compiled some
+    monkeypatch.setattr(speedups, "_select",
+                        lambda *a: widths.append((a[0], a[4].shape)) or select(*a))
+    for k in (3, 5):
+        methods = _localization_methods(size, channels, obs0)
+        spec, key = loc.episode_spec(k, size), jax.random.PRNGKey(k)
+        compacted = speedups.run_methods_compacted(spec, methods, samples, key)
+        one_pass = evaluation.run_methods(spec, methods, samples, key)
+        assert list(compacted) == list(one_pass)
+        for name in methods:
+            for field, v in one_pass[name].items():
+                np.testing.assert_array_equal(compacted[name][field], v,
+                                              err_msg=f"k={k} {name} {field}")
+        trials = one_pass["FMP-1"]["trials"]
+        assert (trials == 1).any() and (trials == loc.MAX_TRIALS).any()
+    shapes = [shape for _, shape in widths]
+    assert shapes[0] == (2, 40) and min(w for _, w in shapes) < 40  # padded, then the going
+    # one compile per (policy, width): the heads' policies are the same objects at both ks
+    assert len({id(p) for p, _ in widths}) == len(loc.FA_METHODS)
+    assert select._cache_size() == len(set(widths))

@@ -95,7 +95,8 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
 def _digits_pi0(out: Path, seed: int, cfg: pi0.Pi0Config, retrain: bool, splits) -> dict:
     """Train pi0 on the digits pi0 split, or reuse OUT/pi0.msgpack made with the same config."""
     path = out / "pi0.msgpack"
-    template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"]
+    template = run_folder.param_template(
+        lambda: pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["pi0"][0][:1])["params"])
     want = {"seed": seed, "config": dataclasses.asdict(cfg)}
     found = None if retrain else run_folder.reusable_checkpoint(path, template, TASK, want)
     if found is not None:
@@ -198,7 +199,8 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
             raise UserError(f"--test-logits given, but --checkpoints {ckpt} was trained on the "
                             "bundled digits: drop --test-logits or pass a logits-trained folder")
         splits = data.load_digits_splits()
-        template = pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["test"][0][:1])["params"]
+        template = run_folder.param_template(
+            lambda: pi0.DigitsCNN().init(jax.random.PRNGKey(0), splits["test"][0][:1])["params"])
         params0, _ = run_folder.load_run_checkpoint(ckpt / "pi0.msgpack", template, TASK)
         logits, labels = pi0.pi0_logits(params0, splits["test"][0]), splits["test"][1]
         split = "digits/test"
@@ -207,9 +209,8 @@ def _load_run(ckpt: Path, test_logits_path: str | None):
                         f"trained with {num_actions}: use the same model's logits")
     obs0 = jax.tree_util.tree_map(lambda x: x[0], task.make_samples(logits[:1], labels[:1])["obs"])
     qf = task.fmp2(num_actions)
-    shapes = jax.eval_shape(jax.vmap(lambda k: qf.init(k, obs0)),
-                            jax.random.split(jax.random.PRNGKey(0), num_seeds))
-    template = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
+    template = run_folder.param_template(jax.vmap(lambda k: qf.init(k, obs0)),
+                                         jax.random.split(jax.random.PRNGKey(0), num_seeds))
     params, head = run_folder.load_run_checkpoint(ckpt / "fmp2.msgpack", template, TASK)
     if kind != "logits":
         run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / "fmp2.msgpack", TASK)

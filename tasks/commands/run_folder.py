@@ -11,11 +11,22 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
+
+import jax
+import numpy as np
 
 from fapl_jax import artifacts
 from fapl_jax.errors import UserError
 from tasks.commands.checks import SHIPPED, _inside
+
+
+def param_template(init: Callable[..., Any], *args) -> Any:
+    """Zeros shaped like ``init(*args)``'s params, traced, not run: a loader's template costs
+    no initializer (eagerly, the localization heads' truncated normals took 33 s of
+    ``evaluate.py --task localization``)."""
+    return jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype),
+                                  jax.eval_shape(init, *args))
 
 
 def load_run_checkpoint(path: str | os.PathLike, template: Any,

@@ -20,6 +20,7 @@ import numpy as np
 from fapl_jax import artifacts, dqn, evaluation, metrics, policies, training
 from fapl_jax.errors import UserError
 from fapl_jax.curves import CurveLog
+from tasks import speedups
 from tasks.commands import progress, report, run_folder
 from tasks.localization import data, dsom, pi0, presets, pretrain, task
 from tasks.localization.heads import (fa_checkpoint as _fa_checkpoint, load_head,  # noqa: F401
@@ -360,8 +361,9 @@ def _methods_for_k(ckpt: Path, manifest: dict, k: int, size: int, channels: int,
         info = manifest["heads"].get(f"k{k}/{method}")
         if info is None:
             continue
-        qf, params = load_head(ckpt, k, method, size, channels, obs0, int(info["num_seeds"]))
-        methods[method] = evaluation.head_method(qf, params)
+        _, params = load_head(ckpt, k, method, size, channels, obs0, int(info["num_seeds"]))
+        methods[method] = evaluation.Method(task.fa_greedy(method, size, channels), params, True,
+                                            int(info["num_seeds"]))
     return methods
 
 
@@ -449,7 +451,7 @@ def evaluate(args: argparse.Namespace) -> None:
             bar.set_postfix_str(f"k={k} {name}")
             key, k_roll, k_boot = jax.random.split(key, 3)
             t0 = time.time()
-            rollouts = evaluation.run_methods(spec, methods, s, k_roll)
+            rollouts = speedups.run_methods_compacted(spec, methods, s, k_roll)
             summaries = evaluation.summarize_methods(rollouts, k_boot)
             per_seq[name] = {
                 "split": name, "num_samples": int(len(splits[name]["poses"])),

@@ -25,8 +25,8 @@ def load_head(ckpt: Path, k: int, method: str, size: int, channels: int, obs0: d
               num_seeds: int):
     """FA params [S, ...] of one head from its checkpoint (shape-checked, pi0 hash checked)."""
     qf = task.fa_qfunction(method, size, channels)
-    template = jax.vmap(lambda key: qf.init(key, obs0))(
-        jax.random.split(jax.random.PRNGKey(0), num_seeds))
+    template = run_folder.param_template(jax.vmap(lambda key: qf.init(key, obs0)),
+                                         jax.random.split(jax.random.PRNGKey(0), num_seeds))
     path = fa_checkpoint(ckpt, k, method)
     params, head = run_folder.load_run_checkpoint(path, template, TASK)
     run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", path, TASK)

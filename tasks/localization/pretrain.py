@@ -33,7 +33,7 @@ def top1_within_k(logits: np.ndarray, poses: np.ndarray, width: int) -> dict:
 
 
 def load_pi0(path: Path, ncfg: pi0.NetConfig, size: int) -> tuple[dict, dict]:
-    template = pi0.init_pi0(jax.random.PRNGKey(0), ncfg, size)
+    template = run_folder.param_template(lambda: pi0.init_pi0(jax.random.PRNGKey(0), ncfg, size))
     return run_folder.load_run_checkpoint(path, template, TASK)
 
 

@@ -17,6 +17,7 @@ cached once per sample; D starts as pi0's head):
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable
 
 import flax.linen as nn
@@ -26,7 +27,7 @@ import numpy as np
 
 from fapl_jax.dqn import DQNConfig
 from fapl_jax.heads import FMP1
-from fapl_jax.policies import QFunction, q_from_module
+from fapl_jax.policies import Policy, QFunction, greedy_policy, q_from_module
 from fapl_jax.spec import EpisodeSpec
 from tasks.localization.pi0 import Head, avg_pool, conv, upsample
 
@@ -185,8 +186,10 @@ class CalibratedHead(nn.Module):
         return jax.nn.sigmoid(alpha * z + beta)
 
 
+@functools.cache
 def fa_qfunction(method: str, size: int, channels: int) -> QFunction:
-    """The QFunction of FMP-1 / FMP-1.5 / FMP-2 for size x size maps, c = channels."""
+    """The QFunction of FMP-1 / FMP-1.5 / FMP-2 for size x size maps, c = channels (one object
+    per arguments, so jitted functions keyed on it compile once for every k)."""
     if method == "FMP-1":
         module = FMP1(memory_encoder=MemoryToMap(size), decoder=CalibratedHead(channels))
         return q_from_module(module, lambda: ())
@@ -199,6 +202,12 @@ def fa_qfunction(method: str, size: int, channels: int) -> QFunction:
         hidden, cells = module.hidden, (size // 4) ** 2
         return q_from_module(module, lambda: jnp.zeros((cells, hidden), jnp.float32))
     raise ValueError(f"unknown FA method {method!r}: use one of {FA_METHODS}")
+
+
+@functools.cache
+def fa_greedy(method: str, size: int, channels: int) -> Policy:
+    """The greedy (evaluation) policy of `fa_qfunction`, one object per arguments."""
+    return greedy_policy(fa_qfunction(method, size, channels))
 
 
 def init_from_pi0(qf: QFunction, obs0: dict, head_params: Any) -> Callable:

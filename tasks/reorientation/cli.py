@@ -156,7 +156,7 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
     if args.labels != "kinematic":  # kinematic runs predate the key: they stay reusable
         want["labels"] = args.labels
     found = None if args.retrain_pi0 else run_folder.reusable_checkpoint(
-        path, learning.pi0_template(geo), TASK, want)
+        path, run_folder.param_template(lambda: learning.pi0_template(geo)), TASK, want)
     if found is not None:
         return found
     started = time.time()
@@ -249,14 +249,15 @@ def _load_run(ckpt: Path, tables: str, relabel=lambda table: table):
                         f"rebuild with `{run_folder.rebuild_command(TASK, ckpt)}`")
     test, tmanifest = learning.load_tables(tables, "test")
     geo = learning.load_geometry(tmanifest)
-    params0, _ = run_folder.load_run_checkpoint(ckpt / "pi0.msgpack", learning.pi0_template(geo),
-                                                TASK)
+    params0, _ = run_folder.load_run_checkpoint(
+        ckpt / "pi0.msgpack", run_folder.param_template(lambda: learning.pi0_template(geo)), TASK)
     samples = learning.engine_samples(params0, geo, relabel(test))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     fa = {}
     for name, make in QFS.items():
-        template = jax.vmap(lambda k, make=make: make().init(k, obs0))(keys)
+        template = run_folder.param_template(jax.vmap(lambda k, make=make: make().init(k, obs0)),
+                                             keys)
         fa[name], head = run_folder.load_run_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
         run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / f"{name}.msgpack", TASK)
     return test, samples, fa, manifest, c_ref
