@@ -84,6 +84,11 @@ def run_methods_two_stage(spec: EpisodeSpec, methods: dict[str, Method], samples
     return {m: out[m] for m in sorted(methods)}
 
 
+# Episodes per step of `_select`'s loop: a 128 x 128 head's activations of 16 episodes stay
+# in cache; one vmap over all of them ran 1.6-2.7x slower (measured, see the module docstring).
+CHUNK = 16
+
+
 def _closed_loop(methods: dict[str, Method]) -> list[str]:
     """The deterministic closed-loop methods (no ``plan``, not stochastic), sorted."""
     return [m for m in sorted(methods)
@@ -91,70 +96,95 @@ def _closed_loop(methods: dict[str, Method]) -> list[str]:
 
 
 @functools.partial(jax.jit, static_argnames=("policy", "per_seed"))
-def _select(policy, per_seed: bool, params, obs: dict, idx, memory, tried, carry):
-    """One trial of B episodes per seed: obs [N, ...] of every sample, idx [S, B] int32 (the
-    sample of each episode), memory/tried [S, B, A], carry [S, B, ...]. The spec is not an
-    argument, so one compile serves every k of a task. -> (actions [S, B] int32, carry)."""
+def _select(policy, per_seed: bool, params, obs: dict, idx, memory, tried, carry, chunks):
+    """One trial of the first ``chunks`` * CHUNK episodes of every seed (seed by seed, CHUNK
+    at a time; the rest keep action 0 and their carry). obs [N, ...] of every sample, idx
+    [S, W] int32 (each episode's sample), memory/tried [S, W, A], carry [S, W, ...], W a
+    multiple of CHUNK. No spec and no width in it: one compile serves every k and trial.
+    -> (actions [S, W] int32, carry)."""
 
-    def per_seed_batch(p, i, m, tr, c):
-        o = jax.tree_util.tree_map(lambda x: x[i], obs)
-        return jax.vmap(lambda *a: policy.select(p, *a, None))(o, m, tr, c)
+    def one_seed(p, i, m, tr, c):
+        split = lambda x: x.reshape(-1, CHUNK, *x.shape[1:])  # noqa: E731
+        i, m, tr, c = jax.tree_util.tree_map(split, (i, m, tr, c))
 
-    return jax.vmap(per_seed_batch, in_axes=(0 if per_seed else None, 0, 0, 0, 0))(
-        params, idx, memory, tried, carry)
+        def chunk(k, acts_carry):
+            acts, cs = acts_carry
+            at = lambda x: jax.lax.dynamic_index_in_dim(x, k, keepdims=False)  # noqa: E731
+            j, mk, tk, ck = jax.tree_util.tree_map(at, (i, m, tr, cs))
+            o = jax.tree_util.tree_map(lambda x: x[j], obs)
+            a, ck = jax.vmap(lambda *e: policy.select(p, *e, None))(o, mk, tk, ck)
+            put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, k, 0)  # noqa: E731
+            return put(acts, a.astype(jnp.int32)), jax.tree_util.tree_map(put, cs, ck)
+
+        acts, c = jax.lax.fori_loop(0, chunks, chunk, (jnp.zeros(i.shape, jnp.int32), c))
+        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), (acts, c))
+
+    if per_seed:
+        return jax.lax.map(lambda a: one_seed(*a), (params, idx, memory, tried, carry))
+    return jax.lax.map(lambda a: one_seed(params, *a), (idx, memory, tried, carry))
 
 
 @functools.partial(jax.jit, static_argnames="spec")
-def _check_and_fail(spec: EpisodeSpec, assess, idx, memory, tried, actions):
-    """Check actions [S, B] and record each as failed (only the failed episodes go on)
-    -> passed [S, B] bool, cost [S, B] float32, memory, tried."""
+def _check_and_compact(spec: EpisodeSpec, assess, idx, going, memory, tried, carry, actions):
+    """Check actions [S, W]; the episodes going on (``going`` and failed) have the failure
+    recorded and move to the front of their seed's row, in order (``pos``).
+    -> passed [S, W] bool, cost [S, W] float32, pos [S, W], and idx, memory, tried, carry
+    gathered by pos."""
     data = jax.tree_util.tree_map(lambda x: x[idx], assess)
     passed, cost = jax.vmap(jax.vmap(spec.assess))(data, actions)
+    passed = passed.astype(bool)
     fail = lambda m, t, a: update_memory(spec, m, t, a, jnp.bool_(True), jnp.bool_(False))  # noqa: E731
     memory, tried = jax.vmap(jax.vmap(fail))(memory, tried, actions)
-    return passed.astype(bool), cost.astype(jnp.float32), memory, tried
+    pos = jnp.argsort(~(going & ~passed), axis=1, stable=True)
+    take = lambda x: jnp.take_along_axis(x, pos.reshape(pos.shape + (1,) * (x.ndim - 2)), 1)  # noqa: E731
+    return (passed, cost.astype(jnp.float32), pos,
+            *jax.tree_util.tree_map(take, (idx, memory, tried, carry)))
 
 
 @functools.partial(jax.jit, static_argnames="kind")
 def _first_memory(kind: str, prior, idx):
-    """m_0 [S, B, A] of the samples idx [S, B] from their priors [N, A]."""
+    """m_0 [S, W, A] of the samples idx [S, W] from their priors [N, A]."""
     return jax.vmap(jax.vmap(lambda p: init_memory(kind, p)))(prior[idx])
 
 
+def _record(out: dict, t: int, going, idx, actions, passed, cost) -> None:
+    """Write trial t of the going episodes (seed s, slot j is sample idx[s, j]) into out."""
+    seed, slot = np.nonzero(going)
+    row, hit = idx[seed, slot], passed[seed, slot]
+    out["actions"][seed, row, t] = actions[seed, slot]
+    out["passed"][seed[hit], row[hit]] = True
+    out["trials"][seed[hit], row[hit]] = t + 1
+    out["cost"][seed[hit], row[hit]] = cost[seed[hit], slot[hit]]
+
+
 def _compacted(spec: EpisodeSpec, m: Method, samples: dict) -> dict:
-    """One closed-loop method trial by trial on the episodes still going ([S, B] per trial,
-    B = `_bucket` of the most any seed has left); the arrays of `evaluation.run_methods`."""
+    """One closed-loop method trial by trial, each trial on only the episodes still going
+    (gathered to the front, CHUNK at a time); the arrays of `evaluation.run_methods`."""
     n, s, t_max = jax.tree_util.tree_leaves(samples)[0].shape[0], m.num_seeds, spec.max_trials
     out = {"passed": np.zeros((s, n), bool), "trials": np.full((s, n), t_max, np.int32),
            "cost": np.full((s, n), np.inf, np.float32),
            "actions": np.full((s, n, t_max), -1, np.int32)}
-    size = evaluation.padded_size(n)
-    idx = np.broadcast_to(np.arange(size) % n, (s, size))
-    going = np.broadcast_to(np.arange(size) < n, (s, size))  # False: padding or ended
-    memory = np.asarray(_first_memory(spec.memory, samples["obs"]["prior"], idx))
-    tried = np.zeros(memory.shape, bool)
-    carry = jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (s, size, *x.shape)),
+    width = -(-n // CHUNK) * CHUNK
+    idx = np.broadcast_to(np.arange(width, dtype=np.int32) % n, (s, width))
+    going = np.broadcast_to(np.arange(width) < n, (s, width))  # False: padding or ended
+    memory = _first_memory(spec.memory, samples["obs"]["prior"], idx)
+    tried = jnp.zeros(memory.shape, bool)
+    carry = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (s, width, *x.shape)),
                                    m.policy.init_carry())
+    on_device = idx
     for t in range(t_max):
-        actions, carry = _select(m.policy, m.per_seed, m.params, samples["obs"], idx, memory,
-                                 tried, carry)
-        passed, cost, memory, tried = _check_and_fail(spec, samples["assess"], idx, memory,
-                                                      tried, actions)
-        passed, seed, slot = np.asarray(passed), *np.nonzero(going)
-        row, hit = idx[seed, slot], passed[seed, slot]
-        out["actions"][seed, row, t] = np.asarray(actions)[seed, slot]
-        out["passed"][seed[hit], row[hit]] = True
-        out["trials"][seed[hit], row[hit]] = t + 1
-        out["cost"][seed[hit], row[hit]] = np.asarray(cost)[seed[hit], slot[hit]]
+        chunks = -(-int(going.sum(1).max()) // CHUNK)
+        actions, carry = _select(m.policy, m.per_seed, m.params, samples["obs"], on_device,
+                                 memory, tried, carry, chunks)
+        passed, cost, pos, on_device, memory, tried, carry = _check_and_compact(
+            spec, samples["assess"], on_device, going, memory, tried, carry, actions)
+        passed = np.asarray(passed)
+        _record(out, t, going, idx, np.asarray(actions), passed, np.asarray(cost))
         going = going & ~passed
         left = going.sum(1)
-        if t + 1 == t_max or not left.any():
+        if not left.any():
             break
-        width = min(size, _bucket(int(left.max())))
-        pos = np.argsort(~going, axis=1, kind="stable")[:, :width]  # the going first, in order
-        take = lambda x: np.asarray(x)[np.arange(s)[:, None], pos]  # noqa: E731 (no compiles)
-        memory, tried, carry = jax.tree_util.tree_map(take, (memory, tried, carry))
-        idx, going = np.take_along_axis(idx, pos, 1), np.arange(width) < left[:, None]
+        idx, going = np.take_along_axis(idx, np.asarray(pos), 1), np.arange(width) < left[:, None]
     return out
 
 
@@ -163,7 +193,7 @@ def run_methods_compacted(spec: EpisodeSpec, methods: dict[str, Method], samples
     """`evaluation.run_methods`, the same arrays (tested), with the deterministic closed-loop
     policies that have params (greedy heads) run by `_compacted`: a head's forward pass then
     runs only for the trials an episode takes (localization's heads pass at the first trial
-    on most samples), and one compile per batch width serves every k and sequence. The rest
+    on most samples), and one compile per head serves every k, sequence and trial. The rest
     (cheap: plans, SP-k) keep their single pass."""
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
     keys = evaluation.method_keys(methods, key, n)

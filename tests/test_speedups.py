@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import numpy as np
 import pytest
@@ -76,7 +78,7 @@ def _localization_methods(size: int, channels: int, obs0: dict) -> dict:
     return methods
 
 
-def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch):
+def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch, caplog):
     """Localization's heads (FMP-1, FMP-1.5, recurrent FMP-2) trial by trial on the episodes
     still going, beside LPRE, SP and SP-k in one pass: every array equals
     `evaluation.run_methods`'s at k = 3 and 5. Shrinking batches, padding (n = 37) and heads
@@ -90,13 +92,14 @@ def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch):
                                rng.integers(0, size, (n, 2)))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     widths, select = [], speedups._select
-    select.clear_cache()  # another test in this worker may have compiled some
+    jax.clear_caches()  # another test in this worker may have compiled _select
     monkeypatch.setattr(speedups, "_select",
-                        lambda *a: widths.append((a[0], a[4].shape)) or select(*a))
+                        lambda *a: widths.append((a[0], a[4].shape, a[-1])) or select(*a))
     for k in (3, 5):
         methods = _localization_methods(size, channels, obs0)
         spec, key = loc.episode_spec(k, size), jax.random.PRNGKey(k)
-        compacted = speedups.run_methods_compacted(spec, methods, samples, key)
+        with jax.log_compiles(), caplog.at_level(logging.WARNING):
+            compacted = speedups.run_methods_compacted(spec, methods, samples, key)
         one_pass = evaluation.run_methods(spec, methods, samples, key)
         assert list(compacted) == list(one_pass)
         for name in methods:
@@ -105,8 +108,8 @@ def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch):
                                               err_msg=f"k={k} {name} {field}")
         trials = one_pass["FMP-1"]["trials"]
         assert (trials == 1).any() and (trials == loc.MAX_TRIALS).any()
-    shapes = [shape for _, shape in widths]
-    assert shapes[0] == (2, 40) and min(w for _, w in shapes) < 40  # padded, then the going
-    # one compile per (policy, width): the heads' policies are the same objects at both ks
-    assert len({id(p) for p, _ in widths}) == len(loc.FA_METHODS)
-    assert select._cache_size() == len(set(widths))
+    assert {shape for _, shape, _ in widths} == {(2, 48)}  # 37 samples: 3 chunks of 16
+    assert widths[0][2] == 3 and min(c for *_, c in widths) < 3  # then only the going
+    # one compile per head for both ks and every trial: its policy is one object
+    compiles = [r for r in caplog.messages if "compilation of jit(_select)" in r]
+    assert len({id(p) for p, *_ in widths}) == len(loc.FA_METHODS) == len(compiles)
