@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -24,24 +23,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.child import run_child  # noqa: E402
 from tasks.classification import synthetic  # noqa: E402
 
 FILES = {"train": (4000, 0), "test": (2000, 1), "val50k": (50000, 2)}
-
-
-def run_child(cmd: list[str], root: Path = ROOT) -> dict:
-    """Run ``cmd`` in a fresh process in ``root``; wall seconds, CPU seconds (user + sys) and
-    its peak RSS in MiB (wait4 rusage)."""
-    t0 = time.time()
-    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=dict(os.environ, PYTHONPATH=str(root)))
-    out = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.time() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.exit(f"benchmark: {' '.join(cmd)} failed:\n{out[-3000:]}")
-    return {"wall_s": round(wall, 1), "cpu_s": round(usage.ru_utime + usage.ru_stime, 1),
-            "peak_rss_mib": round(usage.ru_maxrss / 1024, 1), "output": out}
 
 
 def write_untrained(ckpt: Path, train_file: Path, num_seeds: int = 3) -> None:

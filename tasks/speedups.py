@@ -6,8 +6,14 @@
   quiet, one process after the other in one run; two runs): 103.1 -> 80.5 and 108.7 -> 87.9 s
   wall, 193.8 -> 142.2 and 203.1 -> 155.4 CPU-s, results.json identical.
 - `run_methods_compacted` (localization's `evaluate.py`): the greedy heads trial by trial on
-  only the episodes still going, gathered into a batch of a few fixed sizes.
-  MEASURED-LOCALIZATION
+  only the episodes still going (FMP-1 takes 1.34 trials per episode of the 5 a one-pass
+  rollout computes), CHUNK episodes at a time so that a 128 x 128 head's activations stay in
+  cache, one compile per head for every k. `python benchmarks/evaluate_all.py --baseline
+  CHECKOUT_OF_0745866` (quiet, one run after the other): `evaluate.py --task all` 247.8 ->
+  64.5 s wall, 331 -> 100 CPU-s, peak RSS 3222 -> 1343 MiB, every results.json identical
+  (that also counts `run_folder.param_template`, which took ~30 s of loading). Per k = 5
+  sequence, after compiles: FMP-1 / FMP-1.5 / FMP-2 4.45 / 5.85 / 6.42 s in one pass, 1.81 /
+  2.20 / 4.12 s compacted in one vmap, 0.56 / 0.77 / 1.48 s compacted 16 at a time.
 """
 
 from __future__ import annotations
