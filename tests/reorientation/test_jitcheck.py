@@ -68,7 +68,7 @@ def test_undecided_batch_falls_back_to_the_reference_bits(monkeypatch):
 
 def test_warm_compiles_every_kernel():
     jc.warm()
-    for kernel in (jc._fk, jc._states, jc._near_states):
+    for kernel in (jc._fk, jc._states, jc._near_states, jc._carried_states):
         assert kernel.signatures                        # compiled (or loaded from the cache) for float64 input
 
 
@@ -123,3 +123,50 @@ def test_near_is_the_mesh_prefilter_and_fastchecks_segments():
     # a centre exactly on a threshold is left to the NumPy path
     d2 = wc._seg_point_d2(r0[:1], r1[:1], ctr[:1, None])
     assert jc.near(F[:1], ctr[:1], d2[0], None, 0.0) is None
+
+
+def _carried_reference(F, T, Ginv, verts, table, lo, hi, rad2):
+    W = F[:, 6] @ T @ Ginv
+    low = (np.einsum("bj,vj->bv", W[:, 2, :3], verts) + W[:, 2, 3][:, None]).min(1) < table
+    d = np.maximum(np.maximum(lo - W[:, None, :3, 3], 0.0), W[:, None, :3, 3] - hi)
+    return W, low, np.einsum("bki,bki->bk", d, d) < rad2
+
+
+def test_carried_is_the_carried_objects_prefilter_with_numpys_poses():
+    """The object poses are NumPy's bits (they go on to FCL); the table and box tests agree
+    with the reference's, and a value on its threshold is left to the NumPy path."""
+    rng = np.random.default_rng(6)
+    F = fk_frames(rng.uniform(-np.pi, np.pi, (3000, 6)))
+    Ginv = np.linalg.inv(wc.T_FLANGE_TCP @ np.diag([1.0, -1.0, -1.0, 1.0]))
+    Ginv[:3, 3] = [0.01, -0.02, 0.03]
+    verts = rng.normal(scale=0.04, size=(40, 3))
+    lo, hi = ENV[:, 0] - 0.01, ENV[:, 1] + 0.01
+    got = jc.carried(F, wc.T_FLANGE_TCP, Ginv, verts, 0.002, lo, hi, 0.09 ** 2)
+    assert got is not None
+    ref = _carried_reference(F, wc.T_FLANGE_TCP, Ginv, verts, 0.002, lo, hi, 0.09 ** 2)
+    assert got[0].view(np.int64).tobytes() == ref[0].view(np.int64).tobytes()
+    for a, b in zip(got[1:], ref[1:]):
+        np.testing.assert_array_equal(a, b)
+        assert a.any() and (~a).any()
+    no_table = jc.carried(F, wc.T_FLANGE_TCP, Ginv, None, 0.0, lo, hi, 0.09 ** 2)
+    assert not no_table[1].any()
+    np.testing.assert_array_equal(no_table[2], ref[2])
+    z = (ref[0][0, 2, :3] @ verts.T + ref[0][0, 2, 3]).min()
+    assert jc.carried(F[:1], wc.T_FLANGE_TCP, Ginv, verts, float(z), lo, hi, 0.09 ** 2) is None
+
+
+def test_carried_hits_match_the_reference_checker():
+    """`MeshChecker.carried_hits` with the compiled prefilter gives the reference's answers on
+    a real object, with and without the table test."""
+    from tasks.reorientation.selfassess import feasibility as fz
+    from tasks.reorientation.selfassess.objects import get_objects
+
+    od = fz.object_data(get_objects(None)[4])
+    rng = np.random.default_rng(7)
+    q = wc.HOME + rng.normal(scale=0.8, size=(400, 6))
+    for g in range(0, len(od.G), max(1, len(od.G) // 4)):
+        for table in (0.0, 0.002, None):
+            got = od.checker.carried_hits(q, od.G[g], table=table)
+            with wc.reference_checker():
+                ref = od.checker.carried_hits(q, od.G[g], table=table)
+            np.testing.assert_array_equal(got, ref)

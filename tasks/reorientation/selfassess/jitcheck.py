@@ -393,6 +393,82 @@ def near(F: np.ndarray, ctr: np.ndarray, rl2: np.ndarray, gh: np.ndarray | None,
     return (near_l, near_g, p0, p1) if ok else None
 
 
+@njit(cache=True, nogil=True)
+def _mat4(A, B, out):
+    """``out = A @ B`` for 4 x 4 matrices, as NumPy's matmul (its BLAS kernel's fma chain, `_fk`)."""
+    for r in range(4):
+        for c in range(4):
+            acc = _fma(A[r, 0], B[0, c], 0.0)
+            acc = _fma(A[r, 1], B[1, c], acc)
+            acc = _fma(A[r, 2], B[2, c], acc)
+            out[r, c] = _fma(A[r, 3], B[3, c], acc)
+
+
+@njit(cache=True, nogil=True)
+def _carried_states(F, T, Ginv, verts, table, use_table, lo, hi, rad2, W, low, near_box):
+    """`workcell.MeshChecker.carried_hits`'s prefilter into ``W [B, 4, 4]`` (object poses
+    ``(F[:, 6] @ T) @ Ginv``), ``low [B]`` (a hull vertex below ``table``) and ``near_box [B, K]``
+    (the bounding sphere reaches box k); False as soon as a value is within its band."""
+    tmp = np.empty((4, 4))
+    for b in range(len(F)):
+        _mat4(F[b, 6], T, tmp)
+        _mat4(tmp, Ginv, W[b])
+        if use_table:
+            zmin = np.inf
+            for v in range(len(verts)):
+                z = W[b, 2, 0] * verts[v, 0] + W[b, 2, 1] * verts[v, 1] + W[b, 2, 2] * verts[v, 2]
+                zmin = min(zmin, z + W[b, 2, 3])
+            s = _classify(zmin, table, LIN_BAND)
+            if s == UNDECIDED:
+                return False
+            low[b] = s == HIT
+        for k in range(len(lo)):
+            d2 = 0.0
+            for i in range(3):
+                x = max(max(lo[k, i] - W[b, i, 3], 0.0), W[b, i, 3] - hi[k, i])
+                d2 += x * x
+            s = _classify(d2, rad2, NEAR_BAND)
+            if s == UNDECIDED:
+                return False
+            near_box[b, k] = s == HIT
+    return True
+
+
+_CARRIED_EXACT: bool | None = None   # whether `_mat4` gives NumPy's matmul bits here (probed)
+
+
+def _carried_exact() -> bool:
+    """Whether ``(F @ T) @ Ginv`` compiled equals NumPy's byte for byte on 64 probe frames."""
+    global _CARRIED_EXACT
+    if _CARRIED_EXACT is None:
+        rng = np.random.default_rng(1)
+        F = fk_frames(rng.uniform(-np.pi, np.pi, (64, 6)))
+        T, G = np.eye(4), np.linalg.qr(rng.normal(size=(4, 4)))[0]
+        T[2, 3] = 0.15
+        W = np.empty((64, 4, 4))
+        _carried_states(F, T, G, np.zeros((0, 3)), 0.0, False, np.zeros((0, 3)), np.zeros((0, 3)),
+                        0.0, W, np.zeros(64, bool), np.zeros((64, 0), bool))
+        _CARRIED_EXACT = W.tobytes() == (F[:, 6] @ T @ G).tobytes()
+    return _CARRIED_EXACT
+
+
+def carried(F: np.ndarray, T: np.ndarray, Ginv: np.ndarray, verts: np.ndarray | None,
+            table: float, lo: np.ndarray, hi: np.ndarray, rad2: float):
+    """`workcell.MeshChecker.carried_hits`'s prefilter: ``(W [B, 4, 4], low [B], near_box [B, K])``
+    for frames ``F [B, 7, 4, 4]``, the flange-to-TCP ``T`` and inverse grasp ``Ginv`` ([4, 4]),
+    the hull ``verts [V, 3]`` (None: no table test) and boxes ``lo, hi [K, 3]`` grown already;
+    ``W`` is NumPy's ``F[:, 6] @ T @ Ginv`` bit for bit. None where a value is too close to its
+    threshold to decide, or where this machine's matmul rounds otherwise (`_carried_exact`)."""
+    if not _carried_exact():
+        return None
+    B, K = len(F), len(lo)
+    W, low, near_box = np.empty((B, 4, 4)), np.zeros(B, bool), np.empty((B, K), bool)
+    ok = _carried_states(np.ascontiguousarray(F, dtype=np.float64), T, Ginv,
+                         np.zeros((0, 3)) if verts is None else verts, float(table),
+                         verts is not None, lo, hi, float(rad2), W, low, near_box)
+    return (W, low, near_box) if ok else None
+
+
 def classify(F: np.ndarray, env_boxes: np.ndarray, margin: float, table: float | None = 0.0) -> np.ndarray:
     """Per state of FK frames ``F [B, 7, 4, 4]``: `HIT`, `CLEAR` or `UNDECIDED` -> ``[B]`` int8."""
     env = np.ascontiguousarray(env_boxes, dtype=np.float64).reshape(-1, 2, 3)
@@ -416,3 +492,4 @@ def warm() -> None:
     F = fk_frames(q)
     classify(F, np.zeros((1, 2, 3)), 0.0, 0.0)
     near(F, F[:, 6, :3, 3], np.ones(rb.NUM_LINKS), rb.GRIPPER_BOXES[:, 1], 1.0)
+    carried(F, np.eye(4), np.eye(4), np.zeros((1, 3)), 0.0, np.zeros((1, 3)), np.ones((1, 3)), 1.0)

@@ -242,25 +242,37 @@ class MeshChecker:
                     break
         return out
 
+    def _carried_prefilter(self, F: np.ndarray, G: np.ndarray, table: float | None):
+        """Object poses ``W [B, 4, 4]`` held by grasp ``G`` at frames ``F``, ``low [B]`` (a hull
+        vertex below ``table``; all False if None) and ``near_box [B, K-1]`` (its bounding sphere
+        reaches obstacle k + 1, grown by the body margin)."""
+        key = G.tobytes()
+        if key not in self.grasp_inverses:
+            self.grasp_inverses[key] = np.linalg.inv(G)
+        lo, hi = ENV_BOXES[1:, 0] - self.margins.body, ENV_BOXES[1:, 1] + self.margins.body
+        if not REFERENCE_CHECKER:
+            got = jc.carried(F, T_FLANGE_TCP, self.grasp_inverses[key],
+                             None if table is None else self.vertices, table or 0.0, lo, hi,
+                             self.radius ** 2)
+            if got is not None:
+                return got
+        W = F[:, 6] @ T_FLANGE_TCP @ self.grasp_inverses[key]                # [B, 4, 4] object poses
+        low = np.zeros(len(F), bool)
+        if table is not None:
+            z = np.einsum("bj,vj->bv", W[:, 2, :3], self.vertices) + W[:, 2, 3][:, None]
+            low = z.min(axis=1) < table
+        ctr = W[:, :3, 3]
+        d = np.maximum(np.maximum(lo - ctr[:, None], 0.0), ctr[:, None] - hi)
+        return W, low, np.einsum("bki,bki->bk", d, d) < self.radius ** 2
+
     def carried_hits(self, q: np.ndarray, G: np.ndarray, frames: np.ndarray | None = None,
                      table: float | None = 0.0) -> np.ndarray:
         """Object held by grasp ``G`` (TCP in object frame) vs the obstacles and the arm links (body
         margin) and, unless ``table`` is None, the table top (its lowest hull vertex below ``table``),
         per ``q [B, 6]``. The gripper holding it is not checked against it."""
         F = forward_frames(q) if frames is None else frames
-        key = G.tobytes()
-        if key not in self.grasp_inverses:
-            self.grasp_inverses[key] = np.linalg.inv(G)
-        W = F[:, 6] @ T_FLANGE_TCP @ self.grasp_inverses[key]                # [B, 4, 4] object poses
-        out = np.zeros(len(q), bool)
-        if table is not None:
-            z = np.einsum("bj,vj->bv", W[:, 2, :3], self.vertices) + W[:, 2, 3][:, None]
-            out |= z.min(axis=1) < table
-        ctr = W[:, :3, 3]
-        lo, hi = ENV_BOXES[1:, 0] - self.margins.body, ENV_BOXES[1:, 1] + self.margins.body
-        d = np.maximum(np.maximum(lo - ctr[:, None], 0.0), ctr[:, None] - hi)
-        near_box = np.einsum("bki,bki->bk", d, d) < self.radius ** 2                 # [B, K-1]
-        near_l, _, p0, p1 = self._near(F, ctr, None)
+        W, out, near_box = self._carried_prefilter(F, G, table)
+        near_l, _, p0, p1 = self._near(F, W[:, :3, 3], None)
         for b in np.flatnonzero(~out & (near_box.any(1) | near_l.any(1))):
             self.obj.setTransform(_tf(W[b]))
             if any(_hit(self.env[k + 1], self.obj) for k in np.flatnonzero(near_box[b])):
