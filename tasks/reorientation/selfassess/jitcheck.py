@@ -1,5 +1,6 @@
-"""The planner's geometric checks compiled with Numba: `robot.robot_hits`, forward kinematics and
-the mesh checks' bounding-sphere prefilter, each deciding only where the answer is certain.
+"""The planner's geometric checks compiled with Numba: `robot.robot_hits`, forward kinematics, the
+mesh checks' bounding-sphere prefilter and the carried object's prefilter (`carried`), each
+deciding only where the answer is certain.
 
 Speed trick module (issue 20): the planner asks these ~2,000-3,000 times per sample with 1-200
 states, and NumPy's per-call overhead was most of the cost even in `fastcheck` (~0.6 ms a call);
@@ -7,7 +8,9 @@ one compiled loop over the states answers in microseconds. Measured saving: see
 `python benchmarks/tables.py` (the reference NumPy checker and this one on the same samples in
 one run, arrays asserted equal) and tasks/reorientation/README.md; the user-visible command
 `python -m tasks.reorientation.generate --split test --num-samples 24 --workers 1` went from
-2.40 to 0.68 CPU-s per sample against the previous commit's `fastcheck` (identical tables).
+2.40 to 0.68 CPU-s per sample against the previous commit's `fastcheck` (identical tables);
+`carried` took the compiled side of `benchmarks/tables.py` from 0.352 to 0.274 CPU-s per
+train sample and from 0.566 to 0.464 on the 16k-face scan (quiet).
 
 Why the answers are the reference's: every test a decision reads (table height, capsule vs box,
 box vs box, capsule vs capsule, link vs gripper box, point vs capsule or box) is computed by the
@@ -17,8 +20,8 @@ undecided state is answered by the NumPy path instead (`fastcheck.robot_hits`, t
 bits; `workcell.MeshChecker._near`'s own code). The bounding-box prefilters are loosened by
 `SLACK`, so they never skip a pair the reference tests; a pair the reference skips has a distance
 at least its threshold, so here it can only be clear or undecided. Hits combine by OR, so the
-order of the tests does not matter. Values handed on (FK frames, capsule end points) are NumPy's
-bits, by the same operations in the same order. The geometry is passed as arguments, not read
+order of the tests does not matter. Values handed on (FK frames, capsule end points, carried
+object poses) are NumPy's bits, by the same operations in the same order. The geometry is passed as arguments, not read
 as globals: Numba's on-disk cache would freeze globals.
 """
 
