@@ -23,7 +23,7 @@ from tasks.commands.checks import SHIPPED, _inside
 
 def param_template(init: Callable[..., Any], *args) -> Any:
     """Zeros shaped like ``init(*args)``'s params, traced, not run: a loader's template costs
-    no initializer (eagerly, the localization heads' truncated normals took 33 s of
+    no initializer (eagerly, the localization heads' truncated normals took ~30 s of
     ``evaluate.py --task localization``)."""
     return jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype),
                                   jax.eval_shape(init, *args))

@@ -94,8 +94,8 @@ def _draw_trial(ax, scores, grid, rec, t, true, k, size):
 
     s = scores[t]
     rel = np.where(np.isfinite(s), s - np.max(s[np.isfinite(s)]), np.nan).reshape(size, size)
-    cmap = plt.get_cmap("inferno").copy()
-    cmap.set_bad(RULED_OUT)  # cells the policy rules out (tried, or in a failed k x k box)
+    # bad: the cells the policy rules out (tried, or in a failed k x k box)
+    cmap = plt.get_cmap("inferno").with_extremes(bad=RULED_OUT)
     img = ax.imshow(np.clip(rel, FLOOR, 0.0), cmap=cmap, vmin=FLOOR, vmax=0.0,
                     interpolation="nearest")
     ax.contour(grid, levels=[0.5], colors="white", linewidths=0.4, alpha=0.6)

@@ -77,8 +77,7 @@ def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict,
     strip.set_xticks(range(25), [])
     strip.set_title("green = the candidate passes the planning check (number: plan length in "
                     "rad of joint motion); red = it fails", fontsize=10)
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("#bdbdbd")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#bdbdbd")
     img = None
     for row, (name, tr) in enumerate(trace.items(), start=1):
         ax = fig.add_subplot(gs[row, 0])
