@@ -200,7 +200,10 @@ def run_methods_compacted(spec: EpisodeSpec, methods: dict[str, Method], samples
     policies that have params (greedy heads) run by `_compacted`: a head's forward pass then
     runs only for the trials an episode takes (localization's heads pass at the first trial
     on most samples), and one compile per head serves every k, sequence and trial. The rest
-    (cheap: plans, SP-k) keep their single pass."""
+    (cheap: plans, SP-k) keep their single pass. With several devices everything runs as
+    `evaluation.run_methods`, whose one pass shards the samples over them (`fapl_jax.sharding`)."""
+    if len(jax.devices()) > 1:
+        return evaluation.run_methods(spec, methods, samples, key)
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
     keys = evaluation.method_keys(methods, key, n)
     staged = [m for m in _closed_loop(methods) if methods[m].params is not None]

@@ -113,3 +113,13 @@ def test_compacted_evaluation_gives_the_one_pass_rollouts(monkeypatch, caplog):
     # one compile per head for both ks and every trial: its policy is one object
     compiles = [r for r in caplog.messages if "compilation of jit(_select)" in r]
     assert len({id(p) for p, *_ in widths}) == len(loc.FA_METHODS) == len(compiles)
+
+
+def test_compacted_evaluation_leaves_several_devices_to_the_sharded_pass(monkeypatch):
+    """With more than one device the compacted path hands over to `evaluation.run_methods`,
+    which shards the samples (the compacted loop runs on one device)."""
+    calls = []
+    monkeypatch.setattr(speedups.jax, "devices", lambda: ["cpu:0", "cpu:1"])
+    monkeypatch.setattr(speedups.evaluation, "run_methods", lambda *a: calls.append(a) or "one pass")
+    assert speedups.run_methods_compacted("spec", {}, {}, "key") == "one pass"
+    assert calls == [("spec", {}, {}, "key")]
