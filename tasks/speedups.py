@@ -13,7 +13,9 @@
   64.5 s wall, 331 -> 100 CPU-s, peak RSS 3222 -> 1343 MiB, every results.json identical
   (that also counts `run_folder.param_template`, which took ~30 s of loading). Per k = 5
   sequence, after compiles: FMP-1 / FMP-1.5 / FMP-2 4.45 / 5.85 / 6.42 s in one pass, 1.81 /
-  2.20 / 4.12 s compacted in one vmap, 0.56 / 0.77 / 1.48 s compacted 16 at a time.
+  2.20 / 4.12 s compacted in one vmap, 0.76 / 1.05 / 1.62 s compacted 16 at a time in the
+  fixed-width buffer here (0.56 / 0.77 / 1.48 s with a compile per batch width instead: 23
+  compiles of 10.6 s in all).
 """
 
 from __future__ import annotations
