@@ -26,19 +26,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
+from pathlib import Path
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fapl_jax.dqn import DQNConfig, make_train
-from fapl_jax.episode import batch_rollout
-from fapl_jax.heads import FMP2, gru_zero_carry
-from fapl_jax.policies import greedy_policy, q_from_module, random_exploration, trial_ranks
-from fapl_jax.policies import sorting_policy
-from fapl_jax.spec import EpisodeSpec
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, as the others
+
+from fapl_jax.dqn import DQNConfig, make_train  # noqa: E402
+from fapl_jax.episode import batch_rollout  # noqa: E402
+from fapl_jax.heads import FMP2, gru_zero_carry  # noqa: E402
+from fapl_jax.policies import greedy_policy, q_from_module, random_exploration, trial_ranks  # noqa: E402
+from fapl_jax.policies import sorting_policy  # noqa: E402
+from fapl_jax.spec import EpisodeSpec  # noqa: E402
 
 T, HIDDEN, ACTIONS = 5, 32, (25, 1000, 16384)
 
