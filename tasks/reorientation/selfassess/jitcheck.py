@@ -73,6 +73,17 @@ def _fma(typingctx, a, b, c):
 
 
 @njit(cache=True, nogil=True)
+def _mat4(A, B, out):
+    """``out = A @ B`` (4 x 4) as NumPy's matmul: its BLAS kernel's fma chain over k = 0..3."""
+    for r in range(4):
+        for c in range(4):
+            acc = _fma(A[r, 0], B[0, c], 0.0)
+            acc = _fma(A[r, 1], B[1, c], acc)
+            acc = _fma(A[r, 2], B[2, c], acc)
+            out[r, c] = _fma(A[r, 3], B[3, c], acc)
+
+
+@njit(cache=True, nogil=True)
 def _fk(q, a, d, alpha):
     B = q.shape[0]
     ca, sa = np.cos(alpha), np.sin(alpha)
@@ -87,13 +98,7 @@ def _fk(q, a, d, alpha):
             T[0, 0], T[0, 1], T[0, 2], T[0, 3] = ct, -st * ca[j], st * sa[j], a[j] * ct
             T[1, 0], T[1, 1], T[1, 2], T[1, 3] = st, ct * ca[j], -ct * sa[j], a[j] * st
             T[2, 1], T[2, 2], T[2, 3] = sa[j], ca[j], d[j]
-            P = out[b, j]
-            for r in range(4):
-                for c in range(4):
-                    acc = _fma(P[r, 0], T[0, c], 0.0)
-                    acc = _fma(P[r, 1], T[1, c], acc)
-                    acc = _fma(P[r, 2], T[2, c], acc)
-                    out[b, j + 1, r, c] = _fma(P[r, 3], T[3, c], acc)
+            _mat4(out[b, j], T, out[b, j + 1])
     return out
 
 
@@ -394,17 +399,6 @@ def near(F: np.ndarray, ctr: np.ndarray, rl2: np.ndarray, gh: np.ndarray | None,
                       np.zeros((3, 3)) if gh is None else np.ascontiguousarray(gh, dtype=np.float64),
                       float(rad2), gh is not None, p0, p1, near_l, near_g)
     return (near_l, near_g, p0, p1) if ok else None
-
-
-@njit(cache=True, nogil=True)
-def _mat4(A, B, out):
-    """``out = A @ B`` for 4 x 4 matrices, as NumPy's matmul (its BLAS kernel's fma chain, `_fk`)."""
-    for r in range(4):
-        for c in range(4):
-            acc = _fma(A[r, 0], B[0, c], 0.0)
-            acc = _fma(A[r, 1], B[1, c], acc)
-            acc = _fma(A[r, 2], B[2, c], acc)
-            out[r, c] = _fma(A[r, 3], B[3, c], acc)
 
 
 @njit(cache=True, nogil=True)
