@@ -37,7 +37,7 @@ from .stats import table_stats
 from .tables import (TableError, concat, concat_plans, load_plans, load_table, plans_path, samples_to_plans,
                      samples_to_table, save_json, save_plans, save_table)
 
-GENERATOR_VERSION = "4.0"
+GENERATOR_VERSION = "4.1"
 from .seeds import DEFAULT_SIZES, SPLIT_ID  # noqa: E402 (the splits and their streams)
 
 

@@ -39,7 +39,8 @@ TOUCH_TOL = 2e-4               # m: faces reaching this close to the first-touch
 MAX_WIDTH_GAP = 0.008          # m: closed width at the pads vs the width on the closing line (tapered
                                # pyramids and cones close 4-10 mm wider and hold; the bottle's shoulder 9-22 mm)
 MAX_SHIFT = 0.004              # m: the self-centring jaw pushes the object by half the pads' asymmetry
-HOLD_SAFETY = 2.0              # gravity's force and torque must stay below 1 / HOLD_SAFETY of what friction gives
+HOLD_SAFETY = 2.5              # gravity's force and torque must stay below 1 / HOLD_SAFETY of what friction gives
+                               # (2.0 let bottle-neck grasps at demand / capacity 0.45-0.50 through: 58.8% held)
 
 # The pad footprint in the TCP frame: the finger boxes' x and z extent (flange z minus TCP_OFFSET).
 _FINGER = GRIPPER_BOXES[1]
@@ -48,7 +49,7 @@ PAD_Z = (float(_FINGER[0, 2] - _FINGER[1, 2] - TCP_OFFSET), float(_FINGER[0, 2] 
 PAD_OPEN_Y = float(_FINGER[0, 1] - _FINGER[1, 1])          # inner face of an open finger
 
 
-CHECKS_VERSION = 2              # bump when a formula here changes (the grasp cache is keyed by it)
+CHECKS_VERSION = 3              # bump when a formula here changes (the grasp cache is keyed by it)
 
 
 def settings_key() -> tuple:
