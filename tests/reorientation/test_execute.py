@@ -296,3 +296,12 @@ def test_shipped_outcomes_and_cli_outcomes_roundtrip(tmp_path, inp, cube_plans):
         f.write(b"x")
     with pytest.raises(UserError, match="another test.npz"):
         labels.load_outcomes(str(d), "test", str(t2))
+
+
+def test_settings_flag_picks_a_preset_and_the_report_records_it(tmp_path):
+    out = tmp_path / "r.json"
+    assert main(["--split", "test", "--sample", "1", "--settings", "legacy", "--friction", "0.7",
+                 "--json", str(out)]) == 0
+    st = json.loads(out.read_text())["settings"]
+    assert st == json.loads(json.dumps(dataclasses.replace(sc.LEGACY, friction=0.7).to_dict()))
+    assert not st["sleep"] and not st["kinematic_free"]

@@ -2,7 +2,7 @@
 
     python -m tasks.reorientation.execute [--tables DIR] --split test [--sample N] [--seed S]
         [--workers W] [--json PATH] [--render PATH] [--outcomes DIR]
-        [--friction MU] [--grip-force N] [--sweep-friction 0.3,0.5,0.7,1.0 --sweep-force 10,20,40,60 --sweep-sample N]
+        [--settings default|legacy] [--friction MU] [--grip-force N] [--sweep-friction 0.3,0.5,0.7,1.0 --sweep-force 10,20,40,60 --sweep-sample N]
 
 Every stored passing plan of the split (or ``--sample N`` of them drawn with ``--seed``) is
 replayed in MuJoCo (`run` has the outcome rules, `scene` the model and every stated constant)
@@ -22,6 +22,8 @@ stop and reap the workers and say what was kept (exit 130 / 143); a full disk is
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import hashlib
 import os
@@ -80,6 +82,9 @@ def parse(argv):
     p.add_argument("--objects", default=None, help="the --objects folder the tables were generated with")
     p.add_argument("--allow-other-geometry", action="store_true",
                    help="only warn when the tables were made on another object set / arm model than this checkout's")
+    p.add_argument("--settings", choices=("default", "legacy"), default="default",
+                   help="physics preset (`physics.scene.PRESETS`): legacy = the settings of the v3.0 outcomes "
+                        "(no sleeping, every motion simulated); --friction / --grip-force override it")
     p.add_argument("--friction", type=float, default=None,
                    help=f"sliding friction of every contact, in (0, {FRICTION_MAX:g}] (default 0.8)")
     p.add_argument("--grip-force", type=float, default=None,
@@ -169,7 +174,7 @@ def run(a, argv, checked: dict) -> dict:
     from . import batch
     from . import scene as sc
     kw, grid = checked["settings"], checked["grid"]
-    st = sc.Settings(**kw)
+    st = dataclasses.replace(sc.PRESETS[a.settings], **kw)
     inp = batch.load_inputs(a.tables, a.split, a.objects, a.allow_other_geometry)
     for w in inp["geometry_warnings"]:
         print(f"warning: --tables {a.tables}: made on other geometry ({w}); executing anyway "
@@ -207,7 +212,6 @@ def run(a, argv, checked: dict) -> dict:
 def _report(a, argv, inp, st, names, chosen, outcomes, t0, c0, grid, kw) -> dict:
     """The JSON report of the executed plans (and of the sweep grid, run here)."""
     from . import batch
-    from . import scene as sc
     wall = time.time() - t0
     rep = {"command": command_line(PROG, argv, PATH_FLAGS), "tables": checkout_relative(a.tables), "split": a.split,
            "sample": a.sample, "seed": a.seed, "plans_total": int(len(inp["plans"]["plan_index"])),
@@ -228,7 +232,7 @@ def _report(a, argv, inp, st, names, chosen, outcomes, t0, c0, grid, kw) -> dict
         with bar, batch.runner(a.workers) as pool:
             for mu in grid[0]:
                 for f in grid[1]:
-                    settings = sc.Settings(**dict(kw, friction=mu, grip_force=f))
+                    settings = dataclasses.replace(st, friction=mu, grip_force=f)
                     o = batch.execute_plans(inp, sweep_plans, settings, a.workers, pool, lambda: bar.update(1))
                     s = batch.summarize(o, names)
                     rows.append({"friction": mu, "grip_force_n": f, "plans": s["plans"], "succeeded": s["succeeded"],
