@@ -1,4 +1,5 @@
-"""Atomic writes, manifests and safe checkpoints (msgpack via flax.serialization; no pickle).
+"""Manifests and safe checkpoints (msgpack via flax.serialization; no pickle), written atomically
+through `fapl_jax.files` (whose `atomic_write`, `atomic_write_bytes`, `file_sha256` are re-exported).
 
 A checkpoint file holds ``{"schema", "manifest", "params"}``. Loading checks the schema, the
 task and every parameter's shape against a template, so a checkpoint of another task or
@@ -13,47 +14,22 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import Any
 
 import jax
 import numpy as np
 from flax import serialization
 
 from fapl_jax.errors import UserError
+from fapl_jax.files import atomic_write, atomic_write_bytes, file_sha256  # noqa: F401 (re-exported)
 
 __all__ = ["CHECKPOINT_SCHEMA", "atomic_write", "atomic_write_bytes", "atomic_write_json",
            "code_version", "make_manifest", "save_checkpoint", "file_sha256", "load_checkpoint",
            "public_path"]
 
 CHECKPOINT_SCHEMA = "fapl-jax/checkpoint/1"
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
-    """Run ``write(fileobj)`` into a temp file beside ``path``, fsync, mode 0644, ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; shipped artifacts must be readable
-        os.replace(tmp, path)
-    except BaseException as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and exc.filename is None:
-            exc.filename = str(path)  # a full disk is reported with the file it was writing
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see `atomic_write`)."""
-    atomic_write(path, lambda f: f.write(data))
 
 
 def _strict_json(obj: Any) -> Any:
@@ -116,10 +92,6 @@ def save_checkpoint(path: str | os.PathLike, params: Any, manifest: dict) -> str
         {"schema": CHECKPOINT_SCHEMA, "manifest": json.dumps(manifest), "params": state})
     atomic_write_bytes(path, blob)
     return hashlib.sha256(blob).hexdigest()
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _shape_mismatches(template: Any, loaded: Any) -> list[str]:
