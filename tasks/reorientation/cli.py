@@ -58,6 +58,9 @@ def _add_label_args(p: argparse.ArgumentParser) -> None:
 def add_evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoints", default=str(SHIPPED), help="folder written by train.py")
     p.add_argument("--tables", default=str(learning.TABLES), help="folder with test.npz")
+    p.add_argument("--split", choices=("test", "test2"), default="test",
+                   help="the split to evaluate on: test, or generator 4.0's second test split test2 "
+                        "(drawn with another seed stream: the spread of Table III across draws)")
     p.add_argument("--out", default="runs/reorientation/eval", help="folder for results.json")
     p.add_argument("--eval-seeds", type=int, default=5, help="evaluation keys for RE and LPRE")
     p.add_argument("--case", type=int, help="test sample to draw (with --plot)")
@@ -128,20 +131,21 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
 
     from tasks.commands import checks
 
-    entries = _check_tables(args.tables, ("test",))
-    _check_labels(args, ("test",), physics_alone=True)
+    split = getattr(args, "split", "test")
+    entries = _check_tables(args.tables, (split,))
+    _check_labels(args, (split,), physics_alone=True)
     checks.together(args, "--case", "--plot")
-    checks.case_index(args.case, int(entries["test"].get("num_samples", 0)),
-                          f"the test tables in {args.tables}")
+    checks.case_index(args.case, int(entries[split].get("num_samples", 0)),
+                          f"the {split} tables in {args.tables}")
     try:
         trained = json.loads((Path(args.checkpoints) / "manifest.json").read_text()).get(
-            "tables_sha256", {}).get("test")
+            "tables_sha256", {}).get(split)
     except (ValueError, AttributeError):
         trained = None  # a malformed manifest is reported when the run is loaded
-    have = entries["test"].get("sha256")
+    have = entries[split].get("sha256")
     if trained and have != trained:
-        msg = (f"--tables {args.tables}: test.npz (sha256 {str(have)[:12]}, "
-               f"{entries['test'].get('num_samples')} samples) is not the table "
+        msg = (f"--tables {args.tables}: {split}.npz (sha256 {str(have)[:12]}, "
+               f"{entries[split].get('num_samples')} samples) is not the table "
                f"--checkpoints {args.checkpoints} was trained with (sha256 {trained[:12]})")
         if not args.allow_table_mismatch:
             raise UserError(msg + "; pass those tables, or --allow-table-mismatch")
@@ -250,15 +254,15 @@ def oracle_policy() -> Policy:
                   init_carry=lambda: (), stochastic=False)
 
 
-def _load_run(ckpt: Path, tables: str, relabel=lambda table: table):
-    """(test table as stored, engine samples of ``relabel(test)``, FA params, manifest, c_ref)."""
+def _load_run(ckpt: Path, tables: str, relabel=lambda table: table, split: str = "test"):
+    """(``split`` table as stored, engine samples of ``relabel(table)``, FA params, manifest, c_ref)."""
     manifest = run_folder.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
     try:
         c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
     except (ValueError, TypeError) as exc:
         raise UserError(f"--checkpoints {ckpt}: manifest.json is malformed ({exc!r}); "
                         f"rebuild with `{run_folder.rebuild_command(TASK, ckpt)}`")
-    test, tmanifest = learning.load_tables(tables, "test")
+    test, tmanifest = learning.load_tables(tables, split)
     geo = learning.load_geometry(tmanifest)
     params0, _ = run_folder.load_run_checkpoint(
         ckpt / "pi0.msgpack", run_folder.param_template(lambda: learning.pi0_template(geo)), TASK)
@@ -280,7 +284,7 @@ def _executed(args, rollouts: dict, test: dict) -> dict | None:
     if args.labels == "physics":
         return None
     try:
-        outcomes = physics.load_outcomes(_physics_dir(args), "test", args.tables)
+        outcomes = physics.load_outcomes(_physics_dir(args), getattr(args, "split", "test"), args.tables)
     except UserError as exc:
         if args.physics is not None:
             raise
@@ -291,9 +295,9 @@ def _executed(args, rollouts: dict, test: dict) -> dict | None:
 
 def _physics_record(args) -> dict:
     """Which outcomes the executed column or the physics labels came from."""
-    folder = Path(_physics_dir(args))
-    return {"folder": args.physics or physics.PHYSICS,
-            "test_outcomes_sha256": artifacts.file_sha256(folder / "test.outcomes.npz")}
+    folder, split = Path(_physics_dir(args)), getattr(args, "split", "test")
+    return {"folder": args.physics or physics.PHYSICS, "split": split,
+            f"{split}_outcomes_sha256": artifacts.file_sha256(folder / f"{split}.outcomes.npz")}
 
 
 def evaluate(args: argparse.Namespace) -> None:
@@ -302,9 +306,9 @@ def evaluate(args: argparse.Namespace) -> None:
     started = time.time()
     if args.eval_seeds < 1:
         raise UserError(f"--eval-seeds {args.eval_seeds}: must be >= 1")
-    ckpt = Path(args.checkpoints)
+    ckpt, split = Path(args.checkpoints), getattr(args, "split", "test")
     test, samples, fa, train_manifest, c_ref = _load_run(
-        ckpt, args.tables, lambda t: _labelled(t, args, "test"))
+        ckpt, args.tables, lambda t: _labelled(t, args, split), split)
     trained_labels = train_manifest.get("labels", "kinematic")
     if trained_labels != args.labels:
         print(f"note: --checkpoints {ckpt} were trained under --labels {trained_labels}; "
@@ -341,17 +345,17 @@ def evaluate(args: argparse.Namespace) -> None:
                                        started, checkpoints=str(ckpt),
                                        trained_with=train_manifest)
     results = report.results_document(
-        TASK, "test", n, spec, summaries, order, manifest,
+        TASK, split, n, spec, summaries, order, manifest,
         pi0={"top1_pass": learning.pi0_top1_pass(samples)}, correlation=corr,
         claim_fmp_beat_sp=claim, orderings=orderings, sp_sim_bandwidth=bandwidth, c_ref=c_ref,
         labels=args.labels, trained_labels=trained_labels,
         physics=_physics_record(args) if executed or args.labels == "physics" else None)
-    print(f"Object reorientation, test split: {n} samples, 25 candidates, T={spec.max_trials}; "
+    print(f"Object reorientation, {split} split: {n} samples, 25 candidates, T={spec.max_trials}; "
           f"pi0 top-1 passes {100 * results['pi0']['top1_pass']:.2f}%; "
           f"{num_seeds} training seeds")
     print(report.format_table(summaries, order, paper=PAPER_TABLE_III, with_pc=True))
     if executed:
-        print("executed in MuJoCo (passing choice also succeeds), % of test samples: " +
+        print(f"executed in MuJoCo (passing choice also succeeds), % of {split} samples: " +
               ", ".join(f"{m} {100 * executed[m]['mean']:.2f}" for m in order))
     print(analysis.format_claim(claim))
     print(report.format_paired_claims(orderings))

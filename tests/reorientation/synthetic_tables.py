@@ -50,12 +50,14 @@ def make_table(seed: int, n: int) -> dict:
     return {k: np.asarray(v).astype(dt) for k, (dt, _) in tables.FIELDS.items() for v in [t[k]]}
 
 
-def write_folder(folder: str, n_train: int = 48, n_test: int = 16, seed: int = 0, n_dqn: int = 0) -> str:
-    """Write train.npz, test.npz (and dqn.npz if ``n_dqn``) and manifest.json (schema of the
-    generator) into ``folder``."""
+def write_folder(folder: str, n_train: int = 48, n_test: int = 16, seed: int = 0, n_dqn: int = 0,
+                 n_test2: int = 0) -> str:
+    """Write train.npz, test.npz (and dqn.npz / test2.npz if ``n_dqn`` / ``n_test2``) and
+    manifest.json (schema of the generator) into ``folder``."""
     os.makedirs(folder, exist_ok=True)
     splits = {}
-    sizes = (("train", n_train), ("test", n_test)) + ((("dqn", n_dqn),) if n_dqn else ())
+    sizes = (("train", n_train), ("test", n_test)) + ((("dqn", n_dqn),) if n_dqn else ()) + \
+        ((("test2", n_test2),) if n_test2 else ())
     for i, (split, n) in enumerate(sizes):
         path = os.path.join(folder, f"{split}.npz")
         tables.save_table(path, make_table(seed + i, n))

@@ -175,7 +175,7 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path):
     assert train.main(["--task", "reorientation", "--tables", tables_dir, "--out", str(out),
                        "--fa-split", "dqn"]) == 2
     assert not (out / "pi0.msgpack").exists()
-    with_dqn = synthetic_tables.write_folder(str(tmp_path / "tables_dqn"), n_dqn=24)
+    with_dqn = synthetic_tables.write_folder(str(tmp_path / "tables_dqn"), n_dqn=24, n_test2=12)
     assert train.main(["--task", "reorientation", "--tables", with_dqn, "--out", str(out), "--fa-split", "dqn",
                        "--pi0-epochs", "1", "--num-updates", "4", "--seeds", "2"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
@@ -192,6 +192,13 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path):
     assert res["methods"]["Oracle"]["tsr"] == pytest.approx(
         float(np.mean(learning.load_tables(with_dqn, "test")[0]["passed"].any(1))))
     assert (ev / "reorientation_case_2.png").stat().st_size > 0
+    # the second test split: the same heads on other samples
+    assert evaluate.main(["--task", "reorientation", "--tables", with_dqn, "--checkpoints", str(out),
+                          "--out", str(ev / "t2"), "--split", "test2"]) == 0
+    res2 = json.loads((ev / "t2" / "results.json").read_text())
+    assert res2["split"] == "test2" and res2["num_samples"] == 12
+    assert res2["methods"]["Oracle"]["tsr"] == pytest.approx(
+        float(np.mean(learning.load_tables(with_dqn, "test2")[0]["passed"].any(1))))
     # a classification checkpoint folder is refused with a one-line error
     assert evaluate.main(["--task", "reorientation", "--tables", tables_dir,
                           "--checkpoints", "data/classification", "--out", str(ev)]) == 2
