@@ -47,9 +47,9 @@ V4_PHYSICS = learning.REPO / "data" / "reorientation" / "physics_v4"
 
 @pytest.mark.parametrize("tables, physics, split, plans", [
     (learning.TABLES, None, "test", 1484), (learning.TABLES, None, "train", 22980),
-    (V4_TABLES, V4_PHYSICS, "test", 1421), (V4_TABLES, V4_PHYSICS, "test2", 1478)])
+    (V4_TABLES, V4_PHYSICS, "test", 1402), (V4_TABLES, V4_PHYSICS, "test2", 1504)])
 def test_shipped_physics_outcomes_load_and_cover_every_plan(tables, physics, split, plans):
-    """data/reorientation/physics (generator 3.0 tables) and physics_v4 (4.0): each split's
+    """data/reorientation/physics (generator 3.0 tables) and physics_v4 (4.1): each split's
     outcomes match the tables' sha256, cover every passing candidate, and agree with the agreement
     their manifest states."""
     from tasks.reorientation.physics import labels

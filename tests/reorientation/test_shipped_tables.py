@@ -1,10 +1,10 @@
 """The shipped reorientation tables.
 
-``data/reorientation/tables_v4`` is generator 4.0's output (this code): its manifest matches the
+``data/reorientation/tables_v4`` is generator 4.1's output (this code): its manifest matches the
 code, its plans match its tables, a sample of them re-certifies, and its first test samples
 regenerate bit for bit, also under other BLAS kernels and NumPy SIMD levels (the decisions use no
 BLAS). ``data/reorientation/tables`` holds the generator 3.0 tables the shipped checkpoints were
-trained on (the learning side's default until it is retrained on 4.0): they load, their plans
+trained on (the learning side's default until it is retrained on 4.1): they load, their plans
 match them, and they were made on the geometry this checkout builds."""
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ V4_SPLITS = sorted(_manifest(V4)["splits"])
 
 def test_v4_manifest_matches_the_code():
     m = _manifest(V4)
-    assert m["generator_version"] == generate.GENERATOR_VERSION == "4.0"
+    assert m["generator_version"] == generate.GENERATOR_VERSION == "4.1"
     par = m["parameters"]
     assert np.allclose(par["spots"], wc.SPOTS)
     assert {k: np.asarray(v).tolist() for k, v in par["obstacles"].items()} == \
