@@ -29,6 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from tasks.reorientation.physics import batch  # noqa: E402
 from tasks.reorientation.physics import scene as sc  # noqa: E402
 from tasks.reorientation.physics.run import REASONS  # noqa: E402
+from tasks.reorientation.selfassess.tables import SHIPPED  # noqa: E402
 
 
 def _job(cache: dict, args) -> dict:
@@ -58,7 +59,7 @@ def confusion(old: list[str], new: list[str]) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--tables", default="data/reorientation/tables")
+    p.add_argument("--tables", default=SHIPPED)
     p.add_argument("--split", default="test")
     p.add_argument("--sample", type=int, default=40)
     p.add_argument("--seed", type=int, default=0)

@@ -12,9 +12,10 @@ import numpy as np
 from fapl_jax.errors import UserError
 from tasks.reorientation import bc, networks, task
 from tasks.reorientation.pointclouds import object_points, sample_poses
+from tasks.reorientation.selfassess.tables import SHIPPED as SHIPPED_TABLES
 
 REPO = Path(__file__).resolve().parents[2]
-TABLES = REPO / "data" / "reorientation" / "tables"
+TABLES = REPO / SHIPPED_TABLES
 
 
 def load_tables(folder: str | Path, split: str) -> tuple[dict, dict]:

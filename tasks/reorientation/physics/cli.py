@@ -37,6 +37,7 @@ from fapl_jax.errors import UserError
 from tasks.commands import checks as cc
 from tasks.commands.tool import add_tool_flags, checkout_relative, command_line, run_tool
 from tasks.reorientation.selfassess.seeds import SPLIT_ID
+from tasks.reorientation.selfassess.tables import SHIPPED
 
 PROG = "python -m tasks.reorientation.execute"
 PIP = "pip install -e '.[sim]'"
@@ -74,7 +75,7 @@ def _strip(o: dict) -> dict:
 
 def parse(argv):
     p = cc.OneLineParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    p.add_argument("--tables", default="data/reorientation/tables", help="folder with manifest.json, <split>.npz, <split>.plans.npz")
+    p.add_argument("--tables", default=SHIPPED, help="folder with manifest.json, <split>.npz, <split>.plans.npz")
     p.add_argument("--split", choices=sorted(SPLIT_ID), default="test")
     p.add_argument("--sample", type=int, default=None, help="execute N plans drawn at random (default: all; at most the split's plans)")
     p.add_argument("--seed", type=int, default=0, help="seed of the --sample draw")

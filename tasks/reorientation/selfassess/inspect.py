@@ -24,7 +24,7 @@ from . import workcell as wc
 from .kinematics import fk_frames
 from .objects import get_objects
 from .seeds import SPLIT_ID
-from .tables import TableError, load_split, load_table
+from .tables import SHIPPED, TableError, load_split, load_table
 
 SHORT = fz.REASON_NAMES
 
@@ -170,7 +170,7 @@ def parse(argv):
 
     p = OneLineParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--split", choices=sorted(SPLIT_ID), default="test")
-    p.add_argument("--tables", default="data/reorientation/tables", help="folder with <split>.npz + manifest.json")
+    p.add_argument("--tables", default=SHIPPED, help="folder with <split>.npz + manifest.json")
     p.add_argument("--file", default=None, help="a table or shard .npz to read instead of --tables/--split")
     p.add_argument("--sample", type=int, default=None, help="row of the table (default: random, from --seed)")
     p.add_argument("--seed", type=int, default=0, help="picks the random --sample")

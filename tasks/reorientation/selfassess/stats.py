@@ -6,6 +6,7 @@ import numpy as np
 
 from .feasibility import COMBOS_PER_SPOT, REASON_NAMES, REASONS
 from .seeds import SPLIT_ID
+from .tables import SHIPPED
 
 
 def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, float]:
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
     p = cc.OneLineParser(prog="python -m tasks.reorientation.stats",
                          description="Print each split's statistics (pass rates, neighbour "
                                      "agreement, costs) as JSON.")
-    p.add_argument("--tables", default="data/reorientation/tables",
+    p.add_argument("--tables", default=SHIPPED,
                    help="folder with <split>.npz + manifest.json")
     p.add_argument("--split", action="append", choices=sorted(SPLIT_ID), default=None,
                    help="split to summarize (repeatable; default: train and test)")

@@ -25,6 +25,7 @@ import numpy as np
 from fapl_jax.files import atomic_write, file_sha256
 
 SCHEMA_VERSION = 1
+SHIPPED = "data/reorientation/tables"   # the tables every tool reads by default (relative to the checkout)
 from .layout import NUM_CANDIDATES  # noqa: E402,F401 (re-exported)
 
 # name -> (dtype, trailing shape)
@@ -151,7 +152,7 @@ def load_table(path: str) -> dict[str, np.ndarray]:
     return t
 
 
-def load_split(split: str, folder: str = "data/reorientation/tables") -> tuple[dict[str, np.ndarray], dict]:
+def load_split(split: str, folder: str = SHIPPED) -> tuple[dict[str, np.ndarray], dict]:
     """Load a shipped split and check it against ``manifest.json`` (sha256 and sample count)."""
     mpath = os.path.join(folder, "manifest.json")
     if not os.path.isfile(mpath):

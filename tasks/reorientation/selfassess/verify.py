@@ -42,7 +42,7 @@ from .seeds import SPLIT_ID
 from .layout import SEGMENTS
 from .kinematics import fk_frames
 from .objects import get_objects, object_set_hash
-from .tables import TableError, check_geometry, load_plans, load_table, plans_path, read_manifest
+from .tables import SHIPPED, TableError, check_geometry, load_plans, load_table, plans_path, read_manifest
 
 _REQ = fcl.CollisionRequest(num_max_contacts=1, enable_contact=True)
 
@@ -256,7 +256,7 @@ def parse(argv):
     from tasks.commands.tool import add_tool_flags
 
     p = OneLineParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    p.add_argument("--tables", default="data/reorientation/tables", help="folder with <split>.npz + <split>.plans.npz")
+    p.add_argument("--tables", default=SHIPPED, help="folder with <split>.npz + <split>.plans.npz")
     p.add_argument("--split", choices=sorted(SPLIT_ID), default="test")
     p.add_argument("--sample", type=int, default=None, help="check N plans drawn at random (default: all; at most the split's plans)")
     p.add_argument("--seed", type=int, default=0, help="seed of the --sample draw")
