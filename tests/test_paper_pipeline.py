@@ -142,3 +142,25 @@ def test_the_smoke_scale_runs_end_to_end_and_reports(tmp_path):
     again = run("train.py", "--task", "all", "--from-scratch", "--scale", "smoke",
                 "--workers", "1", "--out", str(out))
     assert again.returncode == 0 and again.stdout.count("complete, skipped") == 6
+
+
+def test_the_progress_line_reads_the_stages_latest_bar():
+    log = ("behaviour cloning pi0\rpi0 epochs:   0%|          | 0/16 [00:00<?, ?it/s]"
+           "\rpi0 epochs:  25%|██▌       | 4/16 [02:16<06:30, 32.53s/it]\n"
+           "test samples:  48%|████▊     | 1475/3048 [1:09:39<1:09:26,  2.78sample/s]")
+    assert pipeline.last_bar(log) == ("test samples", 1475, 3048, 3600 + 9 * 60 + 26)
+    assert pipeline.last_bar(log[:log.index("\rpi0 epochs:  25%")]) == ("pi0 epochs", 0, 16, None)
+    assert pipeline.last_bar("no bar yet\n") is None
+
+
+def test_a_running_stage_shows_its_current_bar(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    code = ("import sys, time, pathlib; sys.stderr.write('shards:  50%|#    | 2/4 [00:03<00:03, 0.7it/s]'); "
+            "sys.stderr.flush(); time.sleep(2.5); p = pathlib.Path(sys.argv[1]); "
+            "p.parent.mkdir(parents=True, exist_ok=True); p.write_text('x')")
+    stage = pipeline.Stage("slow", ("-c", code, str(out / "slow" / "done.txt")), ("slow/done.txt",))
+    monkeypatch.setattr(pipeline, "stages", lambda *a: [stage])
+    monkeypatch.setattr(pipeline, "PROGRESS_EVERY_S", 0.5)
+    assert pipeline.main(["--task", "all", "--out", str(out), "--scale", "smoke"]) == 0
+    import re
+    assert re.search(r"\[1/1\] slow: \d+ s in; now shards 2/4, ~0 min 3 s left in it\n", capsys.readouterr().out)

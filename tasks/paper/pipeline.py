@@ -26,6 +26,7 @@ import argparse
 import importlib.util
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -56,6 +57,7 @@ SCRATCH_MODULES = {"ompl": "tables", "trimesh": "tables", "fcl": "tables", "numb
                    "mujoco": "sim"}
 MIN_FREE_BYTES = {"paper": 2 << 30, "smoke": 256 << 20}
 STOP_GRACE_S = 120  # a stopped stage's time to save and exit before a second signal
+PROGRESS_EVERY_S = 60  # how often a running stage's progress is shown
 
 
 class Stage(NamedTuple):
@@ -163,9 +165,49 @@ def _check(args: argparse.Namespace, out: Path) -> dict:
     return {**want, "stages": {}}
 
 
-def _run_stage(stage: Stage, out: Path) -> int:
+_BAR = re.compile(r"([^\r\n|]*?):\s+\d+%\|[^|\r\n]*\|\s*(\d+)/(\d+) \[([\d:]+)<([\d:?]+)")
+
+
+def _seconds(clock: str) -> int | None:
+    """tqdm's ``[H:]MM:SS`` in seconds (None for its ``?``)."""
+    if "?" in clock:
+        return None
+    total = 0
+    for part in clock.split(":"):
+        total = 60 * total + int(part)
+    return total
+
+
+def last_bar(log_text: str) -> tuple[str, int, int, int | None] | None:
+    """The latest progress bar a stage printed: (its label, done, total, seconds left by its own
+    rate; None before it has one), or None when the log has no bar yet."""
+    found = None
+    for found in _BAR.finditer(log_text):
+        pass
+    if found is None:
+        return None
+    desc, done, total, _, left = found.groups()
+    return desc.strip(), int(done), int(total), _seconds(left)
+
+
+def _show_progress(head: str, log_path: Path, started: float) -> None:
+    """One line: the stage's running time and its current bar with the time that bar has left."""
+    try:
+        with open(log_path, "rb") as f:
+            f.seek(max(0, log_path.stat().st_size - 8192))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return
+    bar = last_bar(tail)
+    where = "" if bar is None else (f"; now {bar[0] or 'a step'} {bar[1]}/{bar[2]}" + (
+        "" if bar[3] is None else f", ~{bar[3] // 60} min {bar[3] % 60} s left in it"))
+    print(f"{head}: {time.perf_counter() - started:.0f} s in{where}", flush=True)
+
+
+def _run_stage(stage: Stage, out: Path, head: str = "") -> int:
     """The stage's command as a child process (this checkout first on its path), its output
-    in out/logs/<name>.log; Ctrl-C and SIGTERM reach it and it stops as it would alone."""
+    in out/logs/<name>.log, its current progress bar shown every `PROGRESS_EVERY_S`; Ctrl-C
+    and SIGTERM reach it and it stops as it would alone."""
     log_path = out / "logs" / f"{stage.name}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
@@ -173,8 +215,13 @@ def _run_stage(stage: Stage, out: Path) -> int:
     with open(log_path, "ab") as log:
         child = subprocess.Popen([sys.executable, *stage.argv], cwd=REPO, env=env,
                                  stdout=log, stderr=subprocess.STDOUT)
+        started = time.perf_counter()
         try:
-            return child.wait()
+            while True:
+                try:
+                    return child.wait(timeout=PROGRESS_EVERY_S)
+                except subprocess.TimeoutExpired:
+                    _show_progress(head or stage.name, log_path, started)
         except KeyboardInterrupt as exc:  # Ctrl-C reached the child too; SIGTERM did not
             if str(exc) == "SIGTERM":
                 child.send_signal(signal.SIGTERM)
@@ -211,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{head}: running (log: {out / 'logs' / stage.name}.log; "
               f"{time.perf_counter() - started:.0f} s so far) ...", flush=True)
         t0 = time.perf_counter()
-        code = _run_stage(stage, out)
+        code = _run_stage(stage, out, head)
         record.update(argv=list(stage.argv), exit_code=code,
                       seconds=round(record.get("seconds", 0) + time.perf_counter() - t0, 1))
         _write_manifest(out, manifest)
