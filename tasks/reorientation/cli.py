@@ -37,6 +37,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="DQN updates per training seed")
     p.add_argument("--pi0-epochs", type=int, default=task.Pi0Config().epochs,
                    help="pi0 training epochs")
+    p.add_argument("--weight-decay", type=float, default=task.DEFAULT_DQN.weight_decay,
+                   help="DQN coupled weight decay (the paper prints 2^-5; read as 2e-5, the default; "
+                        "0.03125 is the other reading)")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--max-train-samples", type=int, default=0, help="use the first N (0 = all)")
     p.add_argument("--fa-split", choices=("train", "dqn"), default="train",
@@ -190,6 +193,8 @@ def train(args: argparse.Namespace) -> None:
     out = Path(args.out)
     if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
         raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
+    if not 0.0 <= getattr(args, "weight_decay", 0.0) < 1.0:
+        raise UserError(f"--weight-decay {args.weight_decay}: must be in [0, 1)")
     table, tmanifest = learning.load_tables(args.tables, "train")
     test, _ = learning.load_tables(args.tables, "test")
     table = _subset(_labelled(table, args, "train"), args.max_train_samples)
@@ -210,6 +215,7 @@ def train(args: argparse.Namespace) -> None:
     print(f"SP-sim: bandwidth h = {bandwidth} chosen on the train split (tsr "
           + ", ".join(f"{h}: {100 * v['tsr']:.2f}%" for h, v in sweep.items()) + ")")
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
+                              weight_decay=getattr(args, "weight_decay", task.DEFAULT_DQN.weight_decay),
                               progress_every=max(1, args.num_updates // 100))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     files, stats, curve_log = {}, {}, CurveLog(out)  # curves.csv/png of both heads
