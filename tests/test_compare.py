@@ -1,0 +1,49 @@
+"""tasks.commands.compare: two runs' results.json, method by method, paired by training seed."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from fapl_jax.errors import UserError
+from tasks.commands import compare
+
+
+def _doc(tsrs: dict, split="test", n=207) -> dict:
+    return {"task": "reorientation", "split": split, "num_samples": n,
+            "methods": {m: {"tsr": sum(v) / len(v), "seeds": [{"tsr": t, "pc_inv": 10 * t} for t in v]}
+                        for m, v in tsrs.items()}}
+
+
+def test_paired_differences_have_the_known_mean_and_interval():
+    a = _doc({"FMP-2": [0.80, 0.82, 0.84], "SP": [0.70]})
+    b = _doc({"FMP-2": [0.79, 0.80, 0.81], "SP": [0.70]})
+    r = compare.compare(a, b)
+    d = r["FMP-2"]["tsr"]
+    assert d["per_seed_diff"] == pytest.approx([0.01, 0.02, 0.03])
+    assert d["mean_diff"] == pytest.approx(0.02)
+    half = 1.96 * 0.01 / 3 ** 0.5                       # sd of (0.01, 0.02, 0.03) is 0.01
+    assert d["ci95"] == pytest.approx([0.02 - half, 0.02 + half]) and d["holds"]
+    assert r["FMP-2"]["pc_inv"]["mean_diff"] == pytest.approx(0.2)
+    assert r["SP"]["tsr"]["mean_diff"] == 0.0 and r["SP"]["tsr"]["ci95"] is None
+    table = compare.format_table(r)
+    assert "| FMP-2 | 3 | 82.00 | 80.00 | +2.00 [" in table
+
+
+def test_runs_of_other_splits_or_missing_methods_are_refused():
+    with pytest.raises(UserError, match="split"):
+        compare.compare(_doc({"SP": [0.7]}), _doc({"SP": [0.7]}, split="test2"))
+    with pytest.raises(UserError, match="--methods FMP-1"):
+        compare.compare(_doc({"SP": [0.7]}), _doc({"SP": [0.7]}), ["FMP-1"])
+
+
+def test_the_command_prints_the_table_and_writes_json(tmp_path, capsys):
+    for name, v in (("a", [0.8, 0.9]), ("b", [0.7, 0.9])):
+        (tmp_path / f"{name}.json").write_text(json.dumps(_doc({"FMP-1": v})))
+    out = tmp_path / "cmp.json"
+    assert compare.main([str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--json", str(out)]) == 0
+    assert "| FMP-1 | 2 | 85.00 | 80.00 | +5.00 [" in capsys.readouterr().out
+    assert json.loads(out.read_text())["methods"]["FMP-1"]["tsr"]["per_seed_diff"] == pytest.approx([0.1, 0.0])
+    assert compare.main([str(tmp_path / "a.json"), str(tmp_path / "gone.json")]) == 2
+    assert "gone.json: not a readable results.json" in capsys.readouterr().err
