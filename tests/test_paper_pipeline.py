@@ -19,12 +19,12 @@ def _names(stages):
 def test_the_stages_and_their_sizes(tmp_path):
     scratch = pipeline.stages(tmp_path, "paper", 0, 2, from_scratch=True)
     assert _names(scratch) == ["reorientation-tables-test", "reorientation-tables-train",
-                               "reorientation-physics-test", "classification-train",
+                               "reorientation-tables-dqn", "reorientation-physics-test", "classification-train",
                                "reorientation-train", "localization-train"]
     argv = {s.name: s.argv for s in scratch}
     assert argv["reorientation-tables-test"][argv["reorientation-tables-test"].index(
         "--num-samples") + 1] == "207"
-    assert "3048" in argv["reorientation-tables-train"]
+    assert "3048" in argv["reorientation-tables-train"] and "3048" in argv["reorientation-tables-dqn"]
     for task, seeds in (("classification", "3"), ("reorientation", "5"), ("localization", "5")):
         a = argv[f"{task}-train"]
         assert a[:3] == ("train.py", "--task", task) and "--resume" in a

@@ -4,7 +4,7 @@ artifact the paper's tables need, stage by stage, into one run folder with one m
 Stages (each one of the project's own commands, run as a child process with its output in
 DIR/logs/<stage>.log):
 
-- with --from-scratch: the reorientation tables of both splits (`tasks.reorientation.generate`,
+- with --from-scratch: the reorientation tables of the test, train and dqn splits (`tasks.reorientation.generate`,
   sharded and resumable), the physics outcomes of the test split (`tasks.reorientation.execute
   --outcomes`: Table III's executed column); without it, the shipped tables and outcomes;
 - pi0 and the heads of every task (``train.py --task NAME --resume``) at the shipped seed counts.
@@ -42,11 +42,11 @@ SHIPPED = REPO / "data"
 
 # Sizes per scale: "paper" is the shipped data's (the task READMEs' commands), "smoke" tiny.
 SCALES = {
-    "paper": {"test_samples": 207, "train_samples": 3048,
+    "paper": {"test_samples": 207, "train_samples": 3048, "dqn_samples": 3048,
               "classification": ["--seeds", "3"],
               "reorientation": ["--seeds", "5"],
               "localization": ["--k", "all", "--seeds", "5"]},
-    "smoke": {"test_samples": 2, "train_samples": 32,  # pi0's BC batch is 32 samples
+    "smoke": {"test_samples": 2, "train_samples": 32, "dqn_samples": 8,  # pi0's BC batch is 32 samples
               "classification": ["--seeds", "2", "--num-updates", "20", "--pi0-epochs", "1"],
               "reorientation": ["--seeds", "2", "--num-updates", "10", "--pi0-epochs", "1"],
               "localization": ["--preset", "tiny", "--k", "all", "--seeds", "2",
@@ -86,7 +86,7 @@ def stages(out: Path, scale: str, seed: int, workers: int, from_scratch: bool) -
     s = str(seed)
     out_stages = []
     if from_scratch:
-        for split in ("test", "train"):
+        for split in ("test", "train", "dqn"):  # dqn: the FMP heads' fresh DQN tasks
             out_stages.append(Stage(
                 f"reorientation-tables-{split}",
                 ("-m", "tasks.reorientation.generate", "--split", split, "--num-samples",

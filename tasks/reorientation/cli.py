@@ -42,10 +42,10 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                         "0.03125 is the other reading)")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--max-train-samples", type=int, default=0, help="use the first N (0 = all)")
-    p.add_argument("--fa-split", choices=("train", "dqn"), default="train",
-                   help="the tasks the FMP heads' DQN episodes draw from: the split pi0 was cloned on "
-                        "(train, this project's default) or generator 4.0's fresh DQN-task split (dqn: "
-                        "the paper samples a new task for every DQN episode)")
+    p.add_argument("--fa-split", choices=("train", "dqn"), default="dqn",
+                   help="the tasks the FMP heads' DQN episodes draw from: generator 4.x's fresh DQN-task "
+                        "split (dqn, the paper: a new task for every DQN episode) or the split pi0 was "
+                        "cloned on (train, this project's default before generator 4.1)")
     _add_label_args(p)
 
 
@@ -123,6 +123,11 @@ def _labelled(table: dict, args, split: str) -> dict:
 
 def check_train_args(args: argparse.Namespace) -> None:
     splits = ("train", "test") + (("dqn",) if getattr(args, "fa_split", "train") == "dqn" else ())
+    _check_tables(args.tables, ("train", "test"))
+    if "dqn" in splits and not (Path(args.tables) / "dqn.npz").is_file():
+        raise UserError(f"--tables {args.tables}: no dqn.npz, the fresh DQN tasks the FMP heads train on "
+                        "(--fa-split dqn, the default); generate it with python -m tasks.reorientation.generate "
+                        "--split dqn --final-dir THAT_FOLDER, or pass --fa-split train")
     _check_tables(args.tables, splits)
     _check_labels(args, splits, physics_alone=False)
 
@@ -212,7 +217,7 @@ def train(args: argparse.Namespace) -> None:
     samples = learning.engine_samples(params0, geo, fa_table)
     spec = task.episode_spec(c_ref)
     bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
-    print(f"SP-sim: bandwidth h = {bandwidth} chosen on the train split (tsr "
+    print(f"SP-sim: bandwidth h = {bandwidth} chosen on the {getattr(args, 'fa_split', 'train')} split (tsr "
           + ", ".join(f"{h}: {100 * v['tsr']:.2f}%" for h, v in sweep.items()) + ")")
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
                               weight_decay=getattr(args, "weight_decay", task.DEFAULT_DQN.weight_decay),

@@ -166,14 +166,14 @@ def test_re_matches_analytic_on_table(geometry, tables_dir):
     assert abs(got - want) < 4 * se + 1e-9
 
 
-def test_train_and_evaluate_cli(tables_dir, tmp_path):
+def test_train_and_evaluate_cli(tables_dir, tmp_path, capsys):
     import evaluate
     import train
 
     out = tmp_path / "ckpt"
-    # without a dqn split, --fa-split dqn is refused before any work
-    assert train.main(["--task", "reorientation", "--tables", tables_dir, "--out", str(out),
-                       "--fa-split", "dqn"]) == 2
+    # without a dqn split, --fa-split dqn (the default) is refused before any work
+    assert train.main(["--task", "reorientation", "--tables", tables_dir, "--out", str(out)]) == 2
+    assert "no dqn.npz" in capsys.readouterr().err
     assert not (out / "pi0.msgpack").exists()
     with_dqn = synthetic_tables.write_folder(str(tmp_path / "tables_dqn"), n_dqn=24, n_test2=12)
     assert train.main(["--task", "reorientation", "--tables", with_dqn, "--out", str(out), "--fa-split", "dqn",

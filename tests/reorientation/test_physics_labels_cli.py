@@ -35,7 +35,7 @@ def test_train_and_evaluate_under_physics_labels(folders, tmp_path):
 
     tables_dir, outcomes = folders
     out, ev = tmp_path / "ckpt", tmp_path / "ev"
-    assert train.main(["--task", "reorientation", "--tables", tables_dir, "--out", str(out),
+    assert train.main(["--task", "reorientation", "--tables", tables_dir, "--out", str(out), "--fa-split", "train",
                        "--pi0-epochs", "1", "--num-updates", "2", "--seeds", "1",
                        "--labels", "physics", "--physics", outcomes]) == 0
     man = json.loads((out / "manifest.json").read_text())

@@ -41,15 +41,15 @@ def test_checkpoints_load_and_pi0_reproduces_its_test_accuracy():
     assert np.isfinite(c_ref) and c_ref > 0
 
 
-V4_TABLES = learning.REPO / "data" / "reorientation" / "tables_v4"
-V4_PHYSICS = learning.REPO / "data" / "reorientation" / "physics_v4"
+V3_TABLES = learning.REPO / "data" / "reorientation" / "tables_v3"
+V3_PHYSICS = learning.REPO / "data" / "reorientation" / "physics_v3"
 
 
 @pytest.mark.parametrize("tables, physics, split, plans", [
-    (learning.TABLES, None, "test", 1484), (learning.TABLES, None, "train", 22980),
-    (V4_TABLES, V4_PHYSICS, "test", 1402), (V4_TABLES, V4_PHYSICS, "test2", 1504)])
+    (V3_TABLES, V3_PHYSICS, "test", 1484), (V3_TABLES, V3_PHYSICS, "train", 22980),
+    (learning.TABLES, None, "test", 1402), (learning.TABLES, None, "test2", 1504)])
 def test_shipped_physics_outcomes_load_and_cover_every_plan(tables, physics, split, plans):
-    """data/reorientation/physics (generator 3.0 tables) and physics_v4 (4.1): each split's
+    """data/reorientation/physics (generator 4.1) and physics_v3 (the 3.0 tables): each split's
     outcomes match the tables' sha256, cover every passing candidate, and agree with the agreement
     their manifest states."""
     from tasks.reorientation.physics import labels

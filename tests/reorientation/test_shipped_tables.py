@@ -1,11 +1,11 @@
 """The shipped reorientation tables.
 
-``data/reorientation/tables_v4`` is generator 4.1's output (this code): its manifest matches the
+``data/reorientation/tables`` is generator 4.1's output (this code): its manifest matches the
 code, its plans match its tables, a sample of them re-certifies, and its first test samples
 regenerate bit for bit, also under other BLAS kernels and NumPy SIMD levels (the decisions use no
-BLAS). ``data/reorientation/tables`` holds the generator 3.0 tables the shipped checkpoints were
-trained on (the learning side's default until it is retrained on 4.1): they load, their plans
-match them, and they were made on the geometry this checkout builds."""
+BLAS). ``data/reorientation/tables_v3`` holds the generator 3.0 tables the previous checkpoints were
+trained on (kept for one release): they load, their plans match them, and they were made on the
+geometry this checkout builds."""
 
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ from tasks.reorientation.selfassess import generate
 from tasks.reorientation.selfassess import workcell as wc
 from tasks.reorientation.selfassess.tables import load_plans, load_split, plans_path
 
-V4 = "data/reorientation/tables_v4"
-V3 = "data/reorientation/tables"
+V4 = "data/reorientation/tables"
+V3 = "data/reorientation/tables_v3"
 
 
 def _manifest(folder: str) -> dict:
@@ -46,7 +46,7 @@ def test_v4_manifest_matches_the_code():
     assert par["cert_margins_m"] == {k: getattr(wc.CERT, k) for k in wc.CERT.__dataclass_fields__}
     assert par["cert_resolution_rad"] == fz.CERT_RESOLUTION
     assert m["reason_codes"] == {str(k): v for k, v in fz.REASONS.items()}
-    assert {"test", "test2"} <= set(V4_SPLITS)
+    assert set(V4_SPLITS) == {"train", "test", "test2", "dqn"}
 
 
 @pytest.mark.parametrize("folder,split", [(V4, s) for s in V4_SPLITS] + [(V3, "test"), (V3, "train")])
