@@ -29,6 +29,8 @@ from tests.conftest import ROOT
 from tests.forked_cli import Server
 
 DATA = ROOT / "data"
+with np.load(DATA / "reorientation" / "tables" / "test.npz") as _t:
+    SHIPPED_TEST_PLANS = int(_t["passed"].sum())     # one stored plan per passing candidate
 REF = ROOT.parent / "shared" / "reference" / "ur5"
 EXE, VER, FIT = ["-m", "tasks.reorientation.execute"], ["-m", "tasks.reorientation.verify"], \
     ["-m", "tasks.reorientation.fit_arm"]
@@ -62,7 +64,7 @@ def _inputs(root: Path) -> None:
 CASES = [
     ("exe-workers-above-cpus", EXE + ["--workers", "10000"], ["--workers 10000", "CPUs"]),
     ("exe-workers-above-plans", EXE + ["--workers", "2", "--sample", "1"], ["--workers 2", "1 plans"]),
-    ("exe-sample-above-plans", EXE + ["--sample", "99999"], ["--sample 99999", "1484 plans"]),
+    ("exe-sample-above-plans", EXE + ["--sample", "99999"], ["--sample 99999", f"{SHIPPED_TEST_PLANS} plans"]),
     ("exe-friction-nan", EXE + ["--friction", "nan"], ["--friction", "finite"]),
     ("exe-grip-force-inf", EXE + ["--grip-force", "inf"], ["--grip-force", "finite"]),
     ("exe-sweep-force-zero", EXE + ["--sweep-friction", "0.5", "--sweep-force", "0"], ["--sweep-force"]),
@@ -79,7 +81,7 @@ CASES = [
     ("exe-tables-missing", EXE + ["--tables", "{o}/gone"], ["--tables", "gone", "missing"]),
     ("exe-bad-mujoco-gl", EXE + ["--sample", "1"], ["MUJOCO_GL=bogus", "egl"], {"MUJOCO_GL": "bogus"}),
     ("exe-objects-truncated", EXE + ["--objects", "{i}/objects"], ["--objects", "cup.stl", "no triangles"]),
-    ("ver-sample-above-plans", VER + ["--sample", "99999"], ["--sample 99999", "1484 plans"]),
+    ("ver-sample-above-plans", VER + ["--sample", "99999"], ["--sample 99999", f"{SHIPPED_TEST_PLANS} plans"]),
     ("ver-resolution-nan", VER + ["--resolution", "nan"], ["--resolution nan", "(0, 0.05]"]),
     ("ver-meshes-truncated", VER + ["--meshes", "{i}/truncated"], ["--meshes", "base.stl", "no triangles"]),
     ("ver-meshes-scaled", VER + ["--meshes", "{i}/scaled"], ["--meshes", "forearm.stl", "metres"]),

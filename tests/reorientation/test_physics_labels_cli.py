@@ -69,7 +69,7 @@ def test_physics_flags_are_checked_before_any_work(folders, tmp_path, capsys):
     import train
 
     tables_dir, outcomes = folders
-    base = ["--task", "reorientation", "--tables", tables_dir, "--out", str(tmp_path / "x")]
+    base = ["--task", "reorientation", "--tables", tables_dir, "--out", str(tmp_path / "x"), "--fa-split", "train"]
     assert train.main(base + ["--physics", outcomes]) == 2  # without --labels physics
     assert "--labels physics" in capsys.readouterr().err
     assert train.main(base + ["--labels", "physics", "--physics", str(tmp_path / "none")]) == 2
