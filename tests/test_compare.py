@@ -46,4 +46,4 @@ def test_the_command_prints_the_table_and_writes_json(tmp_path, capsys):
     assert "| FMP-1 | 2 | 85.00 | 80.00 | +5.00 [" in capsys.readouterr().out
     assert json.loads(out.read_text())["methods"]["FMP-1"]["tsr"]["per_seed_diff"] == pytest.approx([0.1, 0.0])
     assert compare.main([str(tmp_path / "a.json"), str(tmp_path / "gone.json")]) == 2
-    assert "gone.json: not a readable results.json" in capsys.readouterr().err
+    assert "gone.json: not a readable JSON file" in capsys.readouterr().err

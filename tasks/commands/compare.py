@@ -10,8 +10,6 @@ vmapped seeds of one ``--seed`` give). Prints a table; ``--json`` also writes it
 
 from __future__ import annotations
 
-import argparse
-import json
 
 from fapl_jax.errors import UserError
 
@@ -20,14 +18,12 @@ METRICS = ("tsr", "pc_inv", "executed")
 
 
 def _load(path: str) -> dict:
-    try:
-        with open(path) as f:
-            doc = json.load(f)
-        if not isinstance(doc, dict) or not isinstance(doc.get("methods"), dict):
-            raise ValueError("no methods")
-        return doc
-    except (OSError, ValueError) as exc:
-        raise UserError(f"{path}: not a readable results.json ({exc}); pass a file evaluate.py wrote") from None
+    from tasks.paper.report import read_results
+
+    doc = read_results(path)
+    if not isinstance(doc.get("methods"), dict):
+        raise UserError(f"{path}: not a readable results.json (no methods); pass a file evaluate.py wrote")
+    return doc
 
 
 def compare(a: dict, b: dict, methods: list[str] | None = None) -> dict:

@@ -49,7 +49,7 @@ def find_results(inputs: list[str | os.PathLike]) -> dict[str, Path]:
             raise UserError(f"{given}: no such file or folder; pass a results.json or the "
                             "folder evaluate.py --task all wrote")
         for f in files:
-            task = _read(f).get("task")
+            task = read_results(f).get("task")
             if task not in TASKS:
                 raise UserError(f"{f}: its 'task' is {task!r}, not one of {', '.join(TASKS)}; "
                                 "pass the results.json of an evaluate.py command")
@@ -60,7 +60,9 @@ def find_results(inputs: list[str | os.PathLike]) -> dict[str, Path]:
     return found
 
 
-def _read(path: Path) -> dict:
+def read_results(path: str | os.PathLike) -> dict:
+    """A results.json as a dict (one-line UserError where it is unreadable or not an object)."""
+    path = Path(path)
     try:
         doc = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -179,7 +181,7 @@ def build_table(table: Table, doc: dict, paper: dict) -> dict:
 
 def build_report(results: dict[str, Path]) -> dict:
     """The report's JSON from {task: results.json path} (tasks not given: named as missing)."""
-    docs = {t: _read(p) for t, p in results.items()}
+    docs = {t: read_results(p) for t, p in results.items()}
     paper = paper_values()
     tables, missing = [], []
     for table in paper_tables():
