@@ -10,7 +10,6 @@ vmapped seeds of one ``--seed`` give). Prints a table; ``--json`` also writes it
 
 from __future__ import annotations
 
-
 from fapl_jax.errors import UserError
 
 PROG = "python -m tasks.commands.compare"

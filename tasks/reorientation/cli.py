@@ -131,11 +131,12 @@ def _labelled(table: dict, args, split: str) -> dict:
 def check_train_args(args: argparse.Namespace) -> None:
     splits = ("train", "test") + (("dqn",) if getattr(args, "fa_split", "train") == "dqn" else ())
     _check_tables(args.tables, ("train", "test"))
-    if "dqn" in splits and not (Path(args.tables) / "dqn.npz").is_file():
-        raise UserError(f"--tables {args.tables}: no dqn.npz, the fresh DQN tasks the FMP heads train on "
-                        "(--fa-split dqn, the default); generate it with python -m tasks.reorientation.generate "
-                        "--split dqn --final-dir THAT_FOLDER, or pass --fa-split train")
-    _check_tables(args.tables, splits)
+    if "dqn" in splits:
+        if not (Path(args.tables) / "dqn.npz").is_file():
+            raise UserError(f"--tables {args.tables}: no dqn.npz, the fresh DQN tasks the FMP heads train on "
+                            "(--fa-split dqn, the default); generate it with python -m tasks.reorientation.generate "
+                            "--split dqn --final-dir THAT_FOLDER, or pass --fa-split train")
+        _check_tables(args.tables, ("dqn",))
     _check_labels(args, splits, physics_alone=False)
 
 

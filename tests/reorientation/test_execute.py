@@ -305,3 +305,5 @@ def test_settings_flag_picks_a_preset_and_the_report_records_it(tmp_path):
     st = json.loads(out.read_text())["settings"]
     assert st == json.loads(json.dumps(dataclasses.replace(sc.LEGACY, friction=0.7).to_dict()))
     assert not st["sleep"] and not st["kinematic_free"]
+    from tasks.reorientation.physics.cli import PRESET_NAMES
+    assert set(PRESET_NAMES) == set(sc.PRESETS)

@@ -24,7 +24,6 @@ stop and reap the workers and say what was kept (exit 130 / 143); a full disk is
 from __future__ import annotations
 
 import dataclasses
-
 import hashlib
 import os
 import platform
@@ -41,6 +40,7 @@ from tasks.reorientation.selfassess.tables import SHIPPED
 
 PROG = "python -m tasks.reorientation.execute"
 PIP = "pip install -e '.[sim]'"
+PRESET_NAMES = ("default", "legacy")   # `physics.scene.PRESETS` (named here: scene imports the compiled checker)
 PATH_FLAGS = ("--tables", "--objects", "--json", "--outcomes", "--render")
 FRICTION_MAX, GRIP_FORCE_MAX = 5.0, 1000.0     # stated bounds of --friction and --grip-force (N)
 GL_BACKENDS = ("egl", "osmesa", "glfw")        # the values of MUJOCO_GL that MuJoCo accepts
@@ -83,7 +83,7 @@ def parse(argv):
     p.add_argument("--objects", default=None, help="the --objects folder the tables were generated with")
     p.add_argument("--allow-other-geometry", action="store_true",
                    help="only warn when the tables were made on another object set / arm model than this checkout's")
-    p.add_argument("--settings", choices=("default", "legacy"), default="default",
+    p.add_argument("--settings", choices=PRESET_NAMES, default="default",
                    help="physics preset (`physics.scene.PRESETS`): legacy = the settings of the v3.0 outcomes "
                         "(no sleeping, every motion simulated); --friction / --grip-force override it")
     p.add_argument("--friction", type=float, default=None,

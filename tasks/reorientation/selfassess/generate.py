@@ -32,13 +32,13 @@ from . import workcell as wc
 from .grasps import MAX_APPROACH_UP, NUM_GRASPS, grasp_settings_hash
 from .stable_poses import MIN_SUPPORT_MARGIN
 from .objects import get_objects, object_set_hash
+from .seeds import DEFAULT_SIZES, SPLIT_ID
 from .planning import RESOLUTION, PlannerConfig
 from .stats import table_stats
 from .tables import (TableError, concat, concat_plans, load_plans, load_table, plans_path, samples_to_plans,
                      samples_to_table, save_json, save_plans, save_table)
 
 GENERATOR_VERSION = "4.1"
-from .seeds import DEFAULT_SIZES, SPLIT_ID  # noqa: E402 (the splits and their streams)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -6,7 +6,7 @@ import numpy as np
 
 from .feasibility import COMBOS_PER_SPOT, REASON_NAMES, REASONS
 from .seeds import SPLIT_ID
-from .tables import SHIPPED
+from .tables import SHIPPED, TableError, read_manifest
 
 
 def neighbour_agreement(passed: np.ndarray, pose_idx: np.ndarray) -> dict[str, float]:
@@ -89,15 +89,13 @@ def table_stats(t: dict[str, np.ndarray]) -> dict:
 
 
 def _manifest_splits(folder: str) -> set:
-    """The splits a tables folder's manifest lists (empty if it has none)."""
-    import json
-    import os
-
+    """The splits a tables folder's manifest lists (empty if it has none or cannot be read: the
+    folder check then names what is missing)."""
     try:
-        with open(os.path.join(folder, "manifest.json")) as f:
-            return set(json.load(f).get("splits", {}))
-    except (OSError, ValueError, AttributeError):
+        manifest = read_manifest(folder)
+    except (TableError, OSError, ValueError):
         return set()
+    return set(manifest.get("splits", {})) if isinstance(manifest, dict) else set()
 
 
 def main(argv=None) -> int:
@@ -116,7 +114,7 @@ def main(argv=None) -> int:
     p.add_argument("--tables", default=SHIPPED,
                    help="folder with <split>.npz + manifest.json")
     p.add_argument("--split", action="append", choices=sorted(SPLIT_ID), default=None,
-                   help="split to summarize (repeatable; default: train and test)")
+                   help="split to summarize (repeatable; default: every split the manifest lists)")
     p.add_argument("--seed", type=int, default=0, help="unused (the statistics are exact); kept for CLI uniformity")
     add_tool_flags(p)
     cc.show_defaults(p)
@@ -125,7 +123,7 @@ def main(argv=None) -> int:
     def body() -> int:
         cc.seed("--seed", a.seed)
         have = _manifest_splits(a.tables)
-        splits = a.split or [s for s in ("train", "test", "test2", "dqn") if s in have]
+        splits = a.split or [s for s in SPLIT_ID if s in have]
         cc.input_dir("--tables", a.tables, [f"{s}.npz" for s in splits] + ["manifest.json"],
                      "pass a folder written by python -m tasks.reorientation.generate")
         out = {}
