@@ -202,6 +202,8 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
 
 
 def train(args: argparse.Namespace) -> None:
+    from tasks.commands.tool import checkout_relative
+
     started = time.time()
     out = Path(args.out)
     if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
@@ -256,7 +258,7 @@ def train(args: argparse.Namespace) -> None:
     files["pi0.msgpack"] = pi0_sha
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
-        num_train=int(len(table["index"])), tables=str(args.tables), labels=args.labels,
+        num_train=int(len(table["index"])), tables=checkout_relative(args.tables), labels=args.labels,
         fa_split=getattr(args, "fa_split", "train"), num_fa_tasks=int(len(fa_table["index"])),
         physics=_outcome_shas(args, ("train", "test") + (("dqn",) if getattr(args, "fa_split", "train") == "dqn" else ())),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},

@@ -181,6 +181,7 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["task"] == "reorientation" and manifest["num_seeds"] == 2
     assert manifest["fa_split"] == "dqn" and manifest["num_fa_tasks"] == 24 and manifest["num_train"] == 48
+    assert manifest["tables"] == with_dqn            # outside the checkout: as given
     assert manifest["sp_sim"]["bandwidth"] in [float(b) for b in sp_sim.BANDWIDTHS]
     ev = tmp_path / "ev"
     assert evaluate.main(["--task", "reorientation", "--tables", with_dqn, "--checkpoints",
