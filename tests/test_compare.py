@@ -47,3 +47,26 @@ def test_the_command_prints_the_table_and_writes_json(tmp_path, capsys):
     assert json.loads(out.read_text())["methods"]["FMP-1"]["tsr"]["per_seed_diff"] == pytest.approx([0.1, 0.0])
     assert compare.main([str(tmp_path / "a.json"), str(tmp_path / "gone.json")]) == 2
     assert "gone.json: not a readable JSON file" in capsys.readouterr().err
+
+
+def _loc_doc(tsrs: dict) -> dict:
+    """A localization-shaped results.json: k -> average / sequences, per-seed tsr and tns."""
+    methods = {m: {"tsr": sum(v) / len(v), "seeds": [{"tsr": t, "tns": 1.0 + t} for t in v]} for m, v in tsrs.items()}
+    seq = {"num_samples": 130, "methods": methods}
+    return {"task": "localization", "k": {"15": {"average": {"methods": methods},
+                                                  "sequences": {"S-1": seq, "S-2": seq}}}}
+
+
+def test_localization_tables_are_picked_by_k_and_part():
+    a, b = _loc_doc({"FMP-1": [0.9, 0.8]}), _loc_doc({"FMP-1": [0.8, 0.8]})
+    avg = compare.compare(compare.select(a), compare.select(b))
+    assert avg["FMP-1"]["tsr"]["per_seed_diff"] == pytest.approx([0.1, 0.0])
+    assert avg["FMP-1"]["tns"]["mean_diff"] == pytest.approx(0.05)
+    assert compare.select(a, 15, "S-2")["num_samples"] == 130 and compare.select(a)["num_samples"] == 260
+    assert "| FMP-1 | 2 | 85.00 | 80.00 | +5.00 [" in compare.format_table(avg)
+    with pytest.raises(UserError, match="--k 9: .* has k = 15"):
+        compare.select(a, 9)
+    with pytest.raises(UserError, match="--part S-3: .* has S-1, S-2 or average"):
+        compare.select(a, 15, "S-3")
+    with pytest.raises(UserError, match="split"):
+        compare.compare(compare.select(a, 15, "S-1"), compare.select(b))
