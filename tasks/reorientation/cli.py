@@ -172,14 +172,16 @@ def _subset(table: dict, n: int) -> dict:
     return table if n <= 0 else {k: v[:n] for k, v in table.items()}
 
 
-def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
-    """Train pi0 by BC, or reuse OUT/pi0.msgpack made with the same config and tables."""
+def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn, train_sha256: str | None):
+    """Train pi0 by BC, or reuse OUT/pi0.msgpack made with the same config and train table
+    (its sha256, and under --labels physics the train outcomes' sha256)."""
     path = out / "pi0.msgpack"
     cfg = task.Pi0Config(epochs=args.pi0_epochs)
     want = {"seed": args.seed, "config": dataclasses.asdict(cfg),
-            "num_train": int(len(table["index"])), "c_ref": c_ref}
+            "num_train": int(len(table["index"])), "c_ref": c_ref, "train_sha256": train_sha256}
     if args.labels != "kinematic":  # kinematic runs predate the key: they stay reusable
         want["labels"] = args.labels
+        want["train_outcomes_sha256"] = _outcome_shas(args, ("train",))["train"]
     found = None if args.retrain_pi0 else run_folder.reusable_checkpoint(
         path, run_folder.param_template(lambda: learning.pi0_template(geo)), TASK, want)
     if found is not None:
@@ -195,7 +197,8 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn):
           f"{100 * top1:.2f}%")
     man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
                                   role="pi0", num_train=want["num_train"], c_ref=c_ref,
-                                  labels=args.labels,
+                                  labels=args.labels, train_sha256=train_sha256,
+                                  train_outcomes_sha256=want.get("train_outcomes_sha256"),
                                   bc_loss=losses.tolist(), test_top1_pass=top1)
     artifacts.save_checkpoint(path, params, man)
     return params, man
@@ -216,8 +219,8 @@ def train(args: argparse.Namespace) -> None:
     test = _labelled(test, args, "test")
     geo = learning.load_geometry(tmanifest)
     c_ref = task.reference_cost(table["passed"], table["cost"])
-    params0, pi0_man = _pi0(out, args, geo, table, c_ref,
-                            lambda p: learning.engine_samples(p, geo, test))
+    params0, pi0_man = _pi0(out, args, geo, table, c_ref, lambda p: learning.engine_samples(p, geo, test),
+                            tmanifest.get("splits", {}).get("train", {}).get("sha256"))
     pi0_sha = artifacts.file_sha256(out / "pi0.msgpack")  # under the run's lock
     fa_table = table
     if getattr(args, "fa_split", "train") == "dqn":

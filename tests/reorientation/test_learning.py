@@ -203,3 +203,28 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path, capsys):
     # a classification checkpoint folder is refused with a one-line error
     assert evaluate.main(["--task", "reorientation", "--tables", tables_dir,
                           "--checkpoints", "data/classification", "--out", str(ev)]) == 2
+
+
+def test_pi0_is_reused_only_for_the_same_train_table(geometry, tables_dir, tmp_path, monkeypatch, capsys):
+    """OUT/pi0.msgpack is reused when seed, config, size, c_ref and the train table's sha256
+    match, and retrained when only the table's bytes differ (same size, another draw)."""
+    import argparse
+
+    from tasks.reorientation import cli
+
+    calls = []
+
+    def fake_bc(key, geo, table, c_ref, cfg, progress=None):   # BC itself is tested above
+        calls.append(1)
+        return learning.pi0_template(geo), np.array([0.5])
+
+    monkeypatch.setattr(learning, "train_pi0", fake_bc)
+    monkeypatch.setattr(learning, "pi0_top1_pass", lambda samples: 0.5)
+    args = argparse.Namespace(pi0_epochs=1, seed=0, labels="kinematic", retrain_pi0=False, physics=None)
+    table, _ = learning.load_tables(tables_dir, "train")
+    fit = lambda sha: cli._pi0(tmp_path, args, geometry, table, 10.0, lambda p: None, sha)  # noqa: E731
+    fit("a" * 64)
+    fit("a" * 64)
+    assert len(calls) == 1 and "reusing" in capsys.readouterr().out
+    _, man = fit("b" * 64)
+    assert len(calls) == 2 and man["train_sha256"] == "b" * 64
