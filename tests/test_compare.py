@@ -51,7 +51,8 @@ def test_the_command_prints_the_table_and_writes_json(tmp_path, capsys):
 
 def _loc_doc(tsrs: dict) -> dict:
     """A localization-shaped results.json: k -> average / sequences, per-seed tsr and tns."""
-    methods = {m: {"tsr": sum(v) / len(v), "seeds": [{"tsr": t, "tns": 1.0 + t} for t in v]} for m, v in tsrs.items()}
+    methods = {m: {"tsr": sum(v) / len(v), "seeds": [{"tsr": t, "tns": 1.0 + t, "pc_inv": 100 * t} for t in v]}
+               for m, v in tsrs.items()}
     seq = {"num_samples": 130, "methods": methods}
     return {"task": "localization", "k": {"15": {"average": {"methods": methods},
                                                   "sequences": {"S-1": seq, "S-2": seq}}}}
@@ -62,6 +63,7 @@ def test_localization_tables_are_picked_by_k_and_part():
     avg = compare.compare(compare.select(a), compare.select(b))
     assert avg["FMP-1"]["tsr"]["per_seed_diff"] == pytest.approx([0.1, 0.0])
     assert avg["FMP-1"]["tns"]["mean_diff"] == pytest.approx(0.05)
+    assert "pc_inv" not in avg["FMP-1"]                 # localization's pc_inv is 100 x tsr
     assert compare.select(a, 15, "S-2")["num_samples"] == 130 and compare.select(a)["num_samples"] == 260
     assert "| FMP-1 | 2 | 85.00 | 80.00 | +5.00 [" in compare.format_table(avg)
     with pytest.raises(UserError, match="--k 9: .* has k = 15"):

@@ -31,7 +31,8 @@ def _load(path: str) -> dict:
 
 def select(doc: dict, k: int = 15, part: str = "average", path: str = "results.json") -> dict:
     """The ``{task, split, num_samples, methods}`` table of ``doc``: itself, or for a per-k
-    document (localization) the table of ``k`` and ``part`` (a sequence name or ``average``)."""
+    document (localization) the table of ``k`` and ``part`` (a sequence name or ``average``),
+    compared on tsr and tns only (its per-sequence ``pc_inv`` is 100 x tsr, not a cost)."""
     if "k" not in doc:
         return doc
     tables = doc["k"]
@@ -40,12 +41,13 @@ def select(doc: dict, k: int = 15, part: str = "average", path: str = "results.j
     per_k = tables[str(k)]
     if part == "average":
         return {"task": doc.get("task"), "split": f"average k={k}", "methods": per_k["average"]["methods"],
-                "num_samples": sum(s.get("num_samples", 0) for s in per_k["sequences"].values())}
+                "num_samples": sum(s.get("num_samples", 0) for s in per_k["sequences"].values()),
+                "metrics": ("tsr", "tns")}
     if part not in per_k["sequences"]:
         raise UserError(f"--part {part}: {path} has {', '.join(per_k['sequences'])} or average")
     seq = per_k["sequences"][part]
     return {"task": doc.get("task"), "split": f"{part} k={k}", "methods": seq["methods"],
-            "num_samples": seq.get("num_samples")}
+            "num_samples": seq.get("num_samples"), "metrics": ("tsr", "tns")}
 
 
 def compare(a: dict, b: dict, methods: list[str] | None = None) -> dict:
@@ -62,7 +64,7 @@ def compare(a: dict, b: dict, methods: list[str] | None = None) -> dict:
         if name not in a["methods"] or name not in b["methods"]:
             raise UserError(f"--methods {name}: not in both results (A: {sorted(a['methods'])})")
         sa, sb = a["methods"][name]["seeds"], b["methods"][name]["seeds"]
-        metrics = tuple(m for m in METRICS if all(m in s for s in sa + sb))
+        metrics = tuple(m for m in a.get("metrics", METRICS) if all(m in s for s in sa + sb))
         claim = paired_claims({"A": {"seeds": sa}, "B": {"seeds": sb}}, [("A", "B")], metrics)["A > B"]
         out[name] = {"num_seeds": claim["num_seeds"], **{m: claim[m] for m in metrics},
                      "a_tsr": a["methods"][name]["tsr"], "b_tsr": b["methods"][name]["tsr"]}
