@@ -179,7 +179,7 @@ def _pi0(out: Path, args, geo, table, c_ref, test_samples_fn, train_sha256: str 
     cfg = task.Pi0Config(epochs=args.pi0_epochs)
     want = {"seed": args.seed, "config": dataclasses.asdict(cfg),
             "num_train": int(len(table["index"])), "c_ref": c_ref, "train_sha256": train_sha256}
-    if args.labels != "kinematic":  # kinematic runs predate the key: they stay reusable
+    if args.labels != "kinematic":  # a pi0 without train_sha256 (before it was recorded) is retrained
         want["labels"] = args.labels
         want["train_outcomes_sha256"] = _outcome_shas(args, ("train",))["train"]
     found = None if args.retrain_pi0 else run_folder.reusable_checkpoint(
