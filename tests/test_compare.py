@@ -72,3 +72,13 @@ def test_localization_tables_are_picked_by_k_and_part():
         compare.select(a, 15, "S-3")
     with pytest.raises(UserError, match="split"):
         compare.compare(compare.select(a, 15, "S-1"), compare.select(b))
+
+
+def test_the_command_takes_k_and_part_for_localization(tmp_path, capsys):
+    for name, v in (("a", [0.9, 0.8]), ("b", [0.8, 0.8])):
+        (tmp_path / f"{name}.json").write_text(json.dumps(_loc_doc({"FMP-1": v})))
+    a, b = str(tmp_path / "a.json"), str(tmp_path / "b.json")
+    assert compare.main([a, b, "--k", "15", "--part", "S-2"]) == 0
+    assert "| FMP-1 | 2 | 85.00 | 80.00 | +5.00 [" in capsys.readouterr().out
+    assert compare.main([a, b, "--k", "5"]) == 2
+    assert "--k 5: " in capsys.readouterr().err
