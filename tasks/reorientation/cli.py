@@ -128,8 +128,13 @@ def _labelled(table: dict, args, split: str) -> dict:
     return physics.apply_physics_labels(table, args.tables, split, _physics_dir(args))
 
 
+def _train_splits(args: argparse.Namespace) -> tuple[str, ...]:
+    """The table splits a training run reads: train (pi0), test, and dqn where the heads train on it."""
+    return ("train", "test") + (("dqn",) if args.fa_split == "dqn" else ())
+
+
 def check_train_args(args: argparse.Namespace) -> None:
-    splits = ("train", "test") + (("dqn",) if getattr(args, "fa_split", "train") == "dqn" else ())
+    splits = _train_splits(args)
     _check_tables(args.tables, ("train", "test"))
     if "dqn" in splits:
         if not (Path(args.tables) / "dqn.npz").is_file():
@@ -211,7 +216,7 @@ def train(args: argparse.Namespace) -> None:
     out = Path(args.out)
     if args.num_updates < 1 or args.seeds < 1 or args.pi0_epochs < 1:
         raise UserError("--num-updates, --seeds and --pi0-epochs must be >= 1")
-    if not 0.0 <= getattr(args, "weight_decay", 0.0) < 1.0:
+    if not 0.0 <= args.weight_decay < 1.0:
         raise UserError(f"--weight-decay {args.weight_decay}: must be in [0, 1)")
     table, tmanifest = learning.load_tables(args.tables, "train")
     test, _ = learning.load_tables(args.tables, "test")
@@ -223,17 +228,17 @@ def train(args: argparse.Namespace) -> None:
                             tmanifest.get("splits", {}).get("train", {}).get("sha256"))
     pi0_sha = artifacts.file_sha256(out / "pi0.msgpack")  # under the run's lock
     fa_table = table
-    if getattr(args, "fa_split", "train") == "dqn":
+    if args.fa_split == "dqn":
         fa_table = _subset(_labelled(learning.load_tables(args.tables, "dqn")[0], args, "dqn"), args.max_train_samples)
         print(f"FMP heads: DQN episodes on the {len(fa_table['index'])} fresh tasks of the dqn split "
               f"(pi0 cloned on the {len(table['index'])} train samples)")
     samples = learning.engine_samples(params0, geo, fa_table)
     spec = task.episode_spec(c_ref)
     bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
-    print(f"SP-sim: bandwidth h = {bandwidth} chosen on the {getattr(args, 'fa_split', 'train')} split (tsr "
+    print(f"SP-sim: bandwidth h = {bandwidth} chosen on the {args.fa_split} split (tsr "
           + ", ".join(f"{h}: {100 * v['tsr']:.2f}%" for h, v in sweep.items()) + ")")
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
-                              weight_decay=getattr(args, "weight_decay", task.DEFAULT_DQN.weight_decay),
+                              weight_decay=args.weight_decay,
                               progress_every=max(1, args.num_updates // 100))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     files, stats, curve_log = {}, {}, CurveLog(out)  # curves.csv/png of both heads
@@ -262,8 +267,8 @@ def train(args: argparse.Namespace) -> None:
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
         num_train=int(len(table["index"])), tables=checkout_relative(args.tables), labels=args.labels,
-        fa_split=getattr(args, "fa_split", "train"), num_fa_tasks=int(len(fa_table["index"])),
-        physics=_outcome_shas(args, ("train", "test") + (("dqn",) if getattr(args, "fa_split", "train") == "dqn" else ())),
+        fa_split=args.fa_split, num_fa_tasks=int(len(fa_table["index"])),
+        physics=_outcome_shas(args, _train_splits(args)),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
         sp_sim={"bandwidth": bandwidth, "train_sweep": sweep}, dqn=stats, files=files)
