@@ -1,10 +1,11 @@
 """FMP-1 and FMP-2 (paper Sec. IV-B) as Flax modules built from a task's pieces.
 
-FMP-1 (feature masking):  e = E_o(o) * E_m(m_t);        Q = D(e)
+FMP-1 (feature masking):  e = E_o'(o) * E_m(m_t);       Q = D(e)
 FMP-2 (recurrent memory): e = E_o'(o) at t=0, E_m(m_t) after;  Q = D(GRU(e, h))
 
-E_o(o) is pi0's frozen observation encoder: the engine receives its output, cached once per
-sample, as ``obs["features"]``; the modules here hold only the trainable FA parts.
+pi0's frozen observation encoder (or its frozen front part) runs once per sample: the engine
+receives its output as ``obs["features"]``; the modules here hold only the trainable FA parts,
+E_o' included (identity by default for FMP-1; any trainable rest of E_o, plus FMP-2's blocks).
 
 Seeds are trained under ``jax.vmap``, parameter init included: an initializer that calls
 LAPACK (QR, SVD, ...; Flax's orthogonal GRU init) must be wrapped with
@@ -35,15 +36,19 @@ class FMP1(nn.Module):
     """Failure-aware feature-masking policy. Q = D(features * E_m(memory)).
 
     memory_encoder maps m_t [A] to the feature shape (identity, a replica/broadcast, or a
-    learned copy of E_o for FMP-1.5); decoder maps the masked features to Q [A].
+    learned copy of E_o for FMP-1.5); decoder maps the masked features to Q [A];
+    obs_encoder (None: identity) is a trainable part of E_o applied to the cached features.
     """
 
     memory_encoder: nn.Module
     decoder: nn.Module
+    obs_encoder: nn.Module | None = None
 
     @nn.compact
     def __call__(self, features, memory, first, carry):
         del first
+        if self.obs_encoder is not None:
+            features = self.obs_encoder(features)
         e = features * self.memory_encoder(memory)
         return self.decoder(e).astype(jnp.float32), carry
 

@@ -16,8 +16,8 @@ from fapl_jax.episode import Policy
 
 __all__ = ["masked_argmax", "masked_argmax_tiebreak", "random_untried", "trial_ranks",
            "nth_untried", "random_exploration", "learned_then_random", "top_indices",
-           "sorting_policy", "eliminating_policy", "QFunction", "q_from_module", "greedy_policy",
-           "epsilon_greedy_policy"]
+           "sorting_policy", "eliminating_policy", "QFunction", "q_from_module", "first_from_prior",
+           "greedy_policy", "epsilon_greedy_policy"]
 
 Array = jax.Array
 
@@ -194,19 +194,33 @@ class QFunction(NamedTuple):
     init: Callable[[Array, dict], Any]
 
 
-def q_from_module(module, init_carry: Callable[[], Any]) -> QFunction:
-    """Wrap a Flax module ``module(features, memory, first, carry) -> (q, carry)``."""
+def q_from_module(module, init_carry: Callable[[], Any], features: str = "features") -> QFunction:
+    """Wrap a Flax module ``module(features, memory, first, carry) -> (q, carry)`` that reads
+    ``obs[features]``."""
 
     def apply(params, obs, memory, first, carry):
-        return module.apply({"params": params}, obs["features"], memory, first, carry)
+        return module.apply({"params": params}, obs[features], memory, first, carry)
 
     def init(key, obs):
         a = obs["prior"].shape[-1]
-        variables = module.init(key, obs["features"], jnp.ones((a,), jnp.float32),
+        variables = module.init(key, obs[features], jnp.ones((a,), jnp.float32),
                                 jnp.ones((), bool), init_carry())
         return variables.get("params", {})
 
     return QFunction(apply=apply, init_carry=init_carry, init=init)
+
+
+def first_from_prior(qf: QFunction) -> QFunction:
+    """``qf`` with the first trial's Q replaced by obs["prior"], so a_0 = pi0's pick (Fig. 1:
+    a_0 = pi0(o)) and the head chooses every retry. The head still sees the first step (a
+    recurrent head's carry is updated there); under epsilon-greedy collection a_0 explores
+    like every other trial."""
+
+    def apply(params, obs, memory, first, carry):
+        q, carry = qf.apply(params, obs, memory, first, carry)
+        return jnp.where(first, obs["prior"].astype(q.dtype), q), carry
+
+    return QFunction(apply=apply, init_carry=qf.init_carry, init=qf.init)
 
 
 def greedy_policy(qf: QFunction) -> Policy:

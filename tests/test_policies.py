@@ -261,3 +261,24 @@ def test_trial_ranks_do_not_depend_on_how_many_are_drawn():
         chex.assert_type(head, jnp.int32)
         np.testing.assert_array_equal(np.asarray(full)[:, :t], np.asarray(head))
         assert (np.asarray(full) >= 0).all() and (np.asarray(full) < a - np.arange(a)).all()
+
+
+def test_first_from_prior_starts_with_pi0_and_retries_with_the_head(no_pass_samples, fmp2_params):
+    """first_from_prior: a_0 = argmax prior on every sample; after it the head's choices, and
+    the head's carry evolves as without the wrapper (same actions as the plain head from t = 1
+    where the plain head also opened with pi0's pick)."""
+    wrapped = policies.greedy_policy(policies.first_from_prior(FMP2))
+    _, rec = run_batch(SPEC, wrapped, fmp2_params, no_pass_samples, jax.random.PRNGKey(3))
+    _, plain = run_batch(SPEC, GREEDY2, fmp2_params, no_pass_samples, jax.random.PRNGKey(3))
+    prior = np.asarray(no_pass_samples["obs"]["prior"])
+    a = np.asarray(rec.action)
+    np.testing.assert_array_equal(a[:, 0], prior.argmax(1))
+    same_start = np.asarray(plain.action)[:, 0] == a[:, 0]
+    assert 0 < same_start.sum() < N  # the plain head opens differently on some samples
+    np.testing.assert_array_equal(a[same_start], np.asarray(plain.action)[same_start])
+    q, _ = policies.first_from_prior(FMP2).apply(
+        fmp2_params, one_sample(no_pass_samples)["obs"], jnp.ones(A), jnp.array(False),
+        FMP2.init_carry())
+    q_plain, _ = FMP2.apply(fmp2_params, one_sample(no_pass_samples)["obs"], jnp.ones(A),
+                            jnp.array(False), FMP2.init_carry())
+    np.testing.assert_array_equal(q, q_plain)

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from tasks.reorientation.networks import Pi0
+from tasks.reorientation.networks import Pi0, PointEncoder
 from tasks.reorientation.pointclouds import transform_points
 from tasks.reorientation.task import Pi0Config
 
@@ -77,20 +77,37 @@ def train_pi0(key, points, groups, object_id, poses, target, cfg: Pi0Config,
     return params, np.asarray(losses)
 
 
+def ne_features(params, clouds, groups):
+    """NE alone, with pi0's weights: clouds [27, P, 3] -> [27, F]."""
+    ne = {"params": params["encoder"]["PointEncoder_0"]}
+    return jax.vmap(lambda c: PointEncoder().apply(ne, c, groups))(clouds)
+
+
+def _over_batches(fn, object_id, poses, batch: int):
+    """fn(object_id [B], poses [B, 27, 4, 4]) -> pytree of [B, ...], jitted over every sample
+    in batches of ``batch`` (the last padded by wrapping around) -> pytree of [N, ...]."""
+    n = len(object_id)
+    idx = np.arange(n + (-n) % batch) % n
+    oid = jnp.asarray(object_id[idx].reshape(-1, batch))
+    pose = jnp.asarray(poses[idx].reshape(-1, batch, *poses.shape[1:]))
+    out = jax.jit(lambda o, p: jax.lax.map(lambda a: fn(*a), (o, p)))(oid, pose)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1, *x.shape[2:])[:n], out)
+
+
 def encode_all(params, points, groups, object_id, poses,
                batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """pi0 scores [N, 25] and frozen E_o(o) embeddings [N, 25, D] for every sample."""
     points, groups = jnp.asarray(points), jax.tree_util.tree_map(jnp.asarray, groups)
-    n = len(object_id)
-    idx = np.arange(n + (-n) % batch) % n  # pad the last batch by wrapping around
-    oid = jnp.asarray(object_id[idx].reshape(-1, batch))
-    pose = jnp.asarray(poses[idx].reshape(-1, batch, *poses.shape[1:]))
 
-    def one_batch(args):
-        o, p = args
+    def one_batch(o, p):
         e = pi0_apply(params, points, groups, o, p, method=Pi0.encode)
         return Pi0().apply({"params": params}, e, method=lambda m, x: m.head(x)), e
 
-    prior, feats = jax.jit(lambda o, p: jax.lax.map(one_batch, (o, p)))(oid, pose)
-    return (np.asarray(prior).reshape(-1, prior.shape[-1])[:n],
-            np.asarray(feats).reshape(-1, *feats.shape[2:])[:n])
+    return _over_batches(one_batch, object_id, poses, batch)
+
+
+def encode_ne_all(params, points, groups, object_id, poses, batch: int = 64) -> np.ndarray:
+    """NE's per-cloud features [N, 27, F] for every sample (what DQN sees under freeze "ne")."""
+    points, groups = jnp.asarray(points), jax.tree_util.tree_map(jnp.asarray, groups)
+    one = lambda o, p: ne_features(params, *_clouds_and_groups(points, groups, o, p))  # noqa: E731
+    return _over_batches(jax.vmap(one), object_id, poses, batch)

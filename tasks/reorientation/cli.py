@@ -28,6 +28,14 @@ PAPER_TABLE_III = {"RE": (77.50, 3.07, 2.18), "LPRE": (79.33, 3.48, 1.90),
                    "FMP-2": (89.37, 4.55, 1.61)}
 ORDER = ["RE", "LPRE", "SP", "SP-sim", "FMP-1", "FMP-2", "Oracle"]
 QFS = {"fmp1": task.fmp1, "fmp2": task.fmp2}
+FIRST_ACTIONS = ("head", "pi0")
+
+
+def head_qf(name: str, arch: dict):
+    """The Q-function of head ``name`` under a run's ``arch`` (its manifest's; the defaults
+    for runs that predate it): the E_o part DQN trains (``freeze``) and who picks a_0."""
+    qf = QFS[name](arch.get("freeze", "encoder"))
+    return policies.first_from_prior(qf) if arch.get("first_action", "head") == "pi0" else qf
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
@@ -46,6 +54,13 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="the tasks the FMP heads' DQN episodes draw from: generator 4.x's fresh DQN-task "
                         "split (dqn, the paper: a new task for every DQN episode) or the split pi0 was "
                         "cloned on (train, this project's default before generator 4.1)")
+    p.add_argument("--freeze", choices=task.FREEZE, default="encoder",
+                   help="what DQN keeps fixed of pi0's E_o: all of it, cached once per sample (encoder, "
+                        "the default), or the point-cloud extractor NE alone (ne, the paper's Appendix "
+                        "A-2; the rest trains from pi0's weights)")
+    p.add_argument("--first-action", choices=FIRST_ACTIONS, default="head",
+                   help="who picks the first trial: the FA head (head, the default; Arch. 2 feeds E_o(o) at "
+                        "t = 0) or pi0 (pi0, Fig. 1's a_0 = pi0(o)), in training and evaluation")
     _add_label_args(p)
 
 
@@ -232,7 +247,8 @@ def train(args: argparse.Namespace) -> None:
         fa_table = _subset(_labelled(learning.load_tables(args.tables, "dqn")[0], args, "dqn"), args.max_train_samples)
         print(f"FMP heads: DQN episodes on the {len(fa_table['index'])} fresh tasks of the dqn split "
               f"(pi0 cloned on the {len(table['index'])} train samples)")
-    samples = learning.engine_samples(params0, geo, fa_table)
+    arch = {"freeze": args.freeze, "first_action": args.first_action}
+    samples = learning.engine_samples(params0, geo, fa_table, args.freeze)
     spec = task.episode_spec(c_ref)
     bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
     print(f"SP-sim: bandwidth h = {bandwidth} chosen on the {args.fa_split} split (tsr "
@@ -242,9 +258,9 @@ def train(args: argparse.Namespace) -> None:
                               progress_every=max(1, args.num_updates // 100))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     files, stats, curve_log = {}, {}, CurveLog(out)  # curves.csv/png of both heads
-    for name, make in QFS.items():
-        qf = make()
-        init = task.fmp1_init_from_pi0(qf, params0, obs0) if name == "fmp1" else None
+    for name in QFS:
+        qf = head_qf(name, arch)
+        init = task.init_from_pi0(name, args.freeze, qf, params0, obs0)
         t0 = time.time()
         print(f"training {name.upper()} by DQN: {args.seeds} seed(s) vmapped, "
               f"{cfg.num_updates} updates")
@@ -260,14 +276,14 @@ def train(args: argparse.Namespace) -> None:
                            np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
         man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
                                       role=name, num_seeds=args.seeds, pi0_sha256=pi0_sha,
-                                      **stats[name])
+                                      arch=arch, **stats[name])
         files[f"{name}.msgpack"] = artifacts.save_checkpoint(out / f"{name}.msgpack", params, man)
         print(f"{name}: {stats[name]['wall_time_s']} s")
     files["pi0.msgpack"] = pi0_sha
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
         num_train=int(len(table["index"])), tables=checkout_relative(args.tables), labels=args.labels,
-        fa_split=args.fa_split, num_fa_tasks=int(len(fa_table["index"])),
+        fa_split=args.fa_split, num_fa_tasks=int(len(fa_table["index"])), arch=arch,
         physics=_outcome_shas(args, _train_splits(args)),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},
@@ -295,13 +311,14 @@ def _load_run(ckpt: Path, tables: str, relabel=lambda table: table, split: str =
     geo = learning.load_geometry(tmanifest)
     params0, _ = run_folder.load_run_checkpoint(
         ckpt / "pi0.msgpack", run_folder.param_template(lambda: learning.pi0_template(geo)), TASK)
-    samples = learning.engine_samples(params0, geo, relabel(test))
+    arch = manifest.get("arch") or {}
+    samples = learning.engine_samples(params0, geo, relabel(test), arch.get("freeze", "encoder"))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     fa = {}
-    for name, make in QFS.items():
-        template = run_folder.param_template(jax.vmap(lambda k, make=make: make().init(k, obs0)),
-                                             keys)
+    for name in QFS:
+        template = run_folder.param_template(
+            jax.vmap(lambda k, name=name: head_qf(name, arch).init(k, obs0)), keys)
         fa[name], head = run_folder.load_run_checkpoint(ckpt / f"{name}.msgpack", template, TASK)
         run_folder.check_pi0_match(head, ckpt / "pi0.msgpack", ckpt / f"{name}.msgpack", TASK)
     return test, samples, fa, manifest, c_ref
@@ -342,7 +359,7 @@ def evaluate(args: argparse.Namespace) -> None:
     if trained_labels != args.labels:
         print(f"note: --checkpoints {ckpt} were trained under --labels {trained_labels}; "
               f"evaluating under --labels {args.labels}")
-    spec = task.episode_spec(c_ref)
+    spec, arch = task.episode_spec(c_ref), train_manifest.get("arch") or {}
     num_seeds = int(jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0])
     bandwidth = (train_manifest.get("sp_sim") or {}).get("bandwidth")
     if bandwidth is None:
@@ -350,8 +367,8 @@ def evaluate(args: argparse.Namespace) -> None:
               f"left out; retrain with `python train.py --task {TASK}` to include it")
     methods = {
         **evaluation.baseline_methods(args.eval_seeds),
-        "FMP-1": evaluation.head_method(task.fmp1(), fa["fmp1"]),
-        "FMP-2": evaluation.head_method(task.fmp2(), fa["fmp2"]),
+        "FMP-1": evaluation.head_method(head_qf("fmp1", arch), fa["fmp1"]),
+        "FMP-2": evaluation.head_method(head_qf("fmp2", arch), fa["fmp2"]),
         "Oracle": evaluation.Method(oracle_policy(), None, False, 1),
     }
     if bandwidth is not None:
@@ -398,5 +415,6 @@ def evaluate(args: argparse.Namespace) -> None:
         import json
 
         names = json.loads((Path(args.tables) / "manifest.json").read_text()).get("object_names")
-        path = plots.plot_case(Path(args.plot), args.case, samples, fa, test, names)
+        heads = {name: head_qf(name, arch) for name in QFS}
+        path = plots.plot_case(Path(args.plot), args.case, samples, fa, test, names, heads)
         print(f"wrote {path}")

@@ -74,11 +74,15 @@ def train_pi0(key, geo: Geometry, table: dict, c_ref: float, cfg: task.Pi0Config
                         sample_poses(table), rewards(table, c_ref), cfg, progress)
 
 
-def engine_samples(params: dict, geo: Geometry, table: dict) -> dict:
-    """Engine samples with pi0 scores and cached E_o(o) for a table split."""
-    prior, feats = bc.encode_all(params, geo.points, geo.groups,
-                                 table["object_id"].astype(np.int32), sample_poses(table))
-    return task.make_samples(prior, feats, table["passed"], table["cost"])
+def engine_samples(params: dict, geo: Geometry, table: dict, freeze: str = "encoder") -> dict:
+    """Engine samples with pi0 scores and cached E_o(o) for a table split; under freeze "ne"
+    also NE's features, obs["ne_features"] [N, 27, F] (the heads' input there)."""
+    oid, poses = table["object_id"].astype(np.int32), sample_poses(table)
+    prior, feats = bc.encode_all(params, geo.points, geo.groups, oid, poses)
+    samples = task.make_samples(prior, feats, table["passed"], table["cost"])
+    if freeze == "ne":
+        samples["obs"]["ne_features"] = jnp.asarray(bc.encode_ne_all(params, geo.points, geo.groups, oid, poses))
+    return samples
 
 
 def pi0_template(geo: Geometry) -> dict:

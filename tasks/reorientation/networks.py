@@ -3,7 +3,8 @@
     NE   point-cloud feature extractor: two sampling-and-grouping (SG) layers as in PCT,
          over the object cloud at the initial, target and each candidate pose
     E_o  NE + a token MLP over (initial, target, candidate) + self-attention across the 25
-         candidates                                  -> [25, D]  (frozen after BC)
+         candidates                                  -> [25, D]  (after BC: all of it frozen,
+         or NE alone, the paper's set, with the rest trained by DQN: ``task.FREEZE``)
     D    evaluation head: self-attention + MLP      -> [25] predicted one-trial reward
 
 Sampling and grouping indices (farthest points, k nearest neighbours) are computed once per
@@ -96,18 +97,33 @@ class AttentionBlock(nn.Module):
         return x + MLP((2 * d, d), final_act=False)(nn.LayerNorm()(x))
 
 
+def _candidate_tokens(f):
+    """E_o above NE, built in the calling module's scope (so ObservationEncoder and
+    CandidateEncoder share parameter names): NE features [27, F] -> [25, EMBED]."""
+    f_init, f_tgt, f_cand = f[0], f[1], f[2:]
+    k = f_cand.shape[0]
+    tokens = jnp.concatenate([jnp.broadcast_to(f_init, f_cand.shape),
+                              jnp.broadcast_to(f_tgt, f_cand.shape), f_cand], -1)
+    x = MLP((EMBED, EMBED), final_act=False)(tokens) + nn.Embed(k, EMBED)(jnp.arange(k))
+    return AttentionBlock()(x)
+
+
 class ObservationEncoder(nn.Module):
     """E_o: clouds [27, P, 3] (initial, target, 25 candidates) -> embeddings [25, EMBED]."""
 
     @nn.compact
     def __call__(self, clouds, groups):
         f = jax.vmap(PointEncoder().__call__, in_axes=(0, None))(clouds, groups)  # [27, F]
-        f_init, f_tgt, f_cand = f[0], f[1], f[2:]
-        k = f_cand.shape[0]
-        tokens = jnp.concatenate([jnp.broadcast_to(f_init, f_cand.shape),
-                                  jnp.broadcast_to(f_tgt, f_cand.shape), f_cand], -1)
-        x = MLP((EMBED, EMBED), final_act=False)(tokens) + nn.Embed(k, EMBED)(jnp.arange(k))
-        return AttentionBlock()(x)
+        return _candidate_tokens(f)
+
+
+class CandidateEncoder(nn.Module):
+    """E_o without NE: NE features [27, F] -> [25, EMBED]. Its parameters are
+    ObservationEncoder's minus ``PointEncoder_0`` (the part DQN trains under ``freeze="ne"``)."""
+
+    @nn.compact
+    def __call__(self, f):
+        return _candidate_tokens(f)
 
 
 class EvaluationHead(nn.Module):

@@ -17,15 +17,17 @@ from tasks.reorientation import task
 TEMPERATURE = 0.1  # scores are reward-scaled (0..1); softmax(s / 0.1) over untried candidates
 
 
-def case_trace(samples: dict, case: int, fa: dict) -> dict:
-    """For SP, FMP-1, FMP-2 (training seed 0): actions [T] (-1 after the end), scores
-    [T, 25] seen at each trial and passed [T]."""
+def case_trace(samples: dict, case: int, fa: dict, heads: dict | None = None) -> dict:
+    """For SP, FMP-1, FMP-2 (training seed 0; ``heads`` their Q-functions, default the
+    default-architecture ones): actions [T] (-1 after the end), scores [T, 25] seen at each
+    trial and passed [T]."""
+    heads = heads or {"fmp1": task.fmp1(), "fmp2": task.fmp2()}
     spec = task.episode_spec(1.0)  # the reward does not change decisions
     sample = jax.tree_util.tree_map(lambda x: x[case], samples)
     out = {}
     runs = {"SP": (policies.sorting_policy(), None, None),
-            "FMP-1": (policies.greedy_policy(task.fmp1()), task.fmp1(), fa["fmp1"]),
-            "FMP-2": (policies.greedy_policy(task.fmp2()), task.fmp2(), fa["fmp2"])}
+            "FMP-1": (policies.greedy_policy(heads["fmp1"]), heads["fmp1"], fa["fmp1"]),
+            "FMP-2": (policies.greedy_policy(heads["fmp2"]), heads["fmp2"], fa["fmp2"])}
     for name, (pol, qf, params) in runs.items():
         p0 = None if params is None else jax.tree_util.tree_map(lambda x: x[0], params)
         _, rec = rollout(spec, pol, p0, sample, jax.random.PRNGKey(0))
@@ -47,8 +49,9 @@ def normalized(scores: np.ndarray, tried: np.ndarray) -> np.ndarray:
 
 
 def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict,
-              object_names: list[str] | None = None) -> Path:
-    """Write FOLDER/reorientation_case_<case>.png and return its path.
+              object_names: list[str] | None = None, heads: dict | None = None) -> Path:
+    """Write FOLDER/reorientation_case_<case>.png and return its path (``heads``: as for
+    `case_trace`).
 
     Top: which of the 25 candidates pass the planning check (and their plan cost). Below, for
     SP, FMP-1 and FMP-2, one row per trial taken: the policy's normalized scores over the
@@ -58,7 +61,7 @@ def plot_case(folder: Path, case: int, samples: dict, fa: dict, table: dict,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    trace = case_trace(samples, case, fa)
+    trace = case_trace(samples, case, fa, heads)
     passing = np.asarray(samples["assess"]["passed"][case])
     cost = np.asarray(table["cost"][case])
     taken = {n: int((tr["actions"] >= 0).sum()) for n, tr in trace.items()}

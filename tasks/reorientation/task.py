@@ -1,6 +1,7 @@
 """Reorientation as an engine task: table self-assessment, binary memory, FMP pieces.
 
-Appendix A-2: m_t is binary over the 25 candidates. FMP-1: E_o = NE + self-attention (frozen),
+Appendix A-2: m_t is binary over the 25 candidates. FMP-1: E_o = NE + self-attention (frozen;
+``FREEZE`` says how much),
 E_m = a replica of m_t over each candidate's embedding, D = pi0's evaluation head (trained).
 FMP-2: E_o followed by extra convolution blocks, a GRU as the memory module, identity E_m and
 D (GRU width 25). DQN: Adam lr 1e-4, betas (0.9, 0.99), Huber loss, gamma 0.2.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -69,25 +71,56 @@ def make_samples(prior: np.ndarray, features: np.ndarray, passed: np.ndarray,
             "assess": {"passed": passed, "cost": jnp.asarray(cost, jnp.float32)}}
 
 
-def fmp1() -> QFunction:
+# What DQN keeps fixed of pi0's E_o: "encoder", all of it (cached once per sample; the default),
+# or "ne", the point-cloud extractor alone as Appendix A-2 says (R7), the token MLP, position
+# embedding and attention then trained by DQN from pi0's weights.
+FREEZE = ("encoder", "ne")
+
+
+def _upper(freeze: str):
+    if freeze not in FREEZE:
+        raise ValueError(f"freeze={freeze!r}: expected one of {FREEZE}")
+    return networks.CandidateEncoder() if freeze == "ne" else None
+
+
+def _input(freeze: str) -> str:
+    """The obs key a head reads: E_o(o) (``features``) or NE's output (``ne_features``)."""
+    return "ne_features" if freeze == "ne" else "features"
+
+
+def fmp1(freeze: str = "encoder") -> QFunction:
     """FMP-1: Q = D(E_o(o) * replica(m_t)), D = pi0's evaluation head (trainable)."""
-    module = FMP1(memory_encoder=networks.Replicate(), decoder=networks.EvaluationHead())
-    return q_from_module(module, lambda: ())
+    module = FMP1(memory_encoder=networks.Replicate(), decoder=networks.EvaluationHead(),
+                  obs_encoder=_upper(freeze))
+    return q_from_module(module, lambda: (), _input(freeze))
 
 
-def fmp2() -> QFunction:
+def fmp2(freeze: str = "encoder") -> QFunction:
     """FMP-2: GRU (width 25) over ConvBlocks(E_o(o)) at t=0, then over m_t; identity D."""
-    module = FMP2(hidden=NUM_CANDIDATES, obs_encoder=networks.ConvBlocks(),
+    upper = _upper(freeze)
+    blocks = networks.ConvBlocks() if upper is None else nn.Sequential([upper, networks.ConvBlocks()])
+    module = FMP2(hidden=NUM_CANDIDATES, obs_encoder=blocks,
                   memory_encoder=Identity(), decoder=Identity())
-    return q_from_module(module, gru_zero_carry(NUM_CANDIDATES))
+    return q_from_module(module, gru_zero_carry(NUM_CANDIDATES), _input(freeze))
 
 
-def fmp1_init_from_pi0(qf: QFunction, pi0_params: dict, obs0: dict):
-    """FMP-1 params with D copied from pi0's evaluation head: key -> params."""
+def init_from_pi0(name: str, freeze: str, qf: QFunction, pi0_params: dict, obs0: dict):
+    """The head's params with pi0's weights where it has pi0's pieces: FMP-1's D is pi0's
+    evaluation head; under freeze "ne" the trained rest of E_o starts as pi0's. key -> params
+    (None: the head's own init)."""
+    upper = {k: v for k, v in pi0_params["encoder"].items() if k != "PointEncoder_0"}
+    if name == "fmp2" and freeze == "encoder":
+        return None
 
     def init(key):
-        params = qf.init(key, obs0)
-        return {**params, "decoder": pi0_params["head"]}
+        params = dict(qf.init(key, obs0))
+        if name == "fmp1":
+            params["decoder"] = pi0_params["head"]
+            if freeze == "ne":
+                params["obs_encoder"] = upper
+        else:
+            params["obs_encoder"] = {**params["obs_encoder"], "layers_0": upper}
+        return params
 
     return init
 

@@ -82,16 +82,36 @@ def test_network_shapes_and_finiteness(geometry, tables_dir):
             chex.assert_shape(carry, carry_shape)
 
 
-def test_fmp1_decoder_starts_as_pi0_head(geometry, tables_dir):
-    """With m = 1 everywhere, FMP-1 initialised from pi0 scores exactly like pi0."""
+@pytest.mark.parametrize("freeze", task.FREEZE)
+def test_fmp1_decoder_starts_as_pi0_head(geometry, tables_dir, freeze):
+    """With m = 1 everywhere, FMP-1 initialised from pi0 scores exactly like pi0, whether it
+    reads the cached E_o(o) or NE's features through its own copy of the rest of E_o."""
     table, _ = learning.load_tables(tables_dir, "test")
     params0 = learning.pi0_template(geometry)
-    samples = learning.engine_samples(params0, geometry, table)
+    samples = learning.engine_samples(params0, geometry, table, freeze)
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
-    qf = task.fmp1()
-    p = task.fmp1_init_from_pi0(qf, params0, obs0)(jax.random.PRNGKey(0))
+    qf = task.fmp1(freeze)
+    p = task.init_from_pi0("fmp1", freeze, qf, params0, obs0)(jax.random.PRNGKey(0))
     q, _ = qf.apply(p, obs0, jnp.ones(25), jnp.array(True), ())
     np.testing.assert_allclose(q, obs0["prior"], rtol=1e-5, atol=1e-5)
+
+
+def test_ne_features_and_the_rest_of_e_o_make_e_o(geometry, tables_dir):
+    """freeze "ne": obs["ne_features"] [N, 27, F]; CandidateEncoder with pi0's weights on them
+    gives the cached E_o(o) [N, 25, D]; FMP-2's trained E_o starts as pi0's."""
+    table, _ = learning.load_tables(tables_dir, "test")
+    params0 = learning.pi0_template(geometry)
+    samples = learning.engine_samples(params0, geometry, table, "ne")
+    ne, feats = samples["obs"]["ne_features"], samples["obs"]["features"]
+    chex.assert_shape(ne, (len(table["index"]), 27, 128))
+    upper = {k: v for k, v in params0["encoder"].items() if k != "PointEncoder_0"}
+    e = jax.vmap(lambda f: networks.CandidateEncoder().apply({"params": upper}, f))(ne)
+    np.testing.assert_allclose(e, feats, rtol=1e-5, atol=1e-5)
+    obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
+    qf = task.fmp2("ne")
+    p = task.init_from_pi0("fmp2", "ne", qf, params0, obs0)(jax.random.PRNGKey(0))
+    chex.assert_trees_all_equal(p["obs_encoder"]["layers_0"], upper)
+    assert task.init_from_pi0("fmp2", "encoder", task.fmp2(), params0, obs0) is None
 
 
 def test_bc_loss_decreases(geometry, tables_dir):
@@ -203,6 +223,30 @@ def test_train_and_evaluate_cli(tables_dir, tmp_path, capsys):
     # a classification checkpoint folder is refused with a one-line error
     assert evaluate.main(["--task", "reorientation", "--tables", tables_dir,
                           "--checkpoints", "data/classification", "--out", str(ev)]) == 2
+
+
+def test_paper_freeze_set_and_a0_from_pi0_train_and_evaluate(tmp_path):
+    """--freeze ne --first-action pi0: the manifest says so, evaluation rebuilds the same heads
+    from it, and both heads open every test episode with pi0's pick."""
+    import train
+
+    from tasks.reorientation import cli
+
+    tables = synthetic_tables.write_folder(str(tmp_path / "tables"), n_dqn=24, n_test2=12)
+    out = tmp_path / "ckpt"
+    assert train.main(["--task", "reorientation", "--tables", tables, "--out", str(out),
+                       "--pi0-epochs", "1", "--num-updates", "4", "--seeds", "2",
+                       "--freeze", "ne", "--first-action", "pi0"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["arch"] == {"freeze": "ne", "first_action": "pi0"}
+    _, samples, fa, man, c_ref = cli._load_run(out, tables)
+    chex.assert_rank(samples["obs"]["ne_features"], 3)
+    methods = {f"FMP-{i}": evaluation.head_method(cli.head_qf(f"fmp{i}", man["arch"]), fa[f"fmp{i}"])
+               for i in (1, 2)}
+    r = evaluation.run_methods(task.episode_spec(c_ref), methods, samples, jax.random.PRNGKey(0))
+    first = np.asarray(samples["obs"]["prior"]).argmax(1)
+    for name in methods:
+        np.testing.assert_array_equal(r[name]["actions"][:, :, 0], np.broadcast_to(first, (2, len(first))))
 
 
 def test_pi0_is_reused_only_for_the_same_train_table(geometry, tables_dir, tmp_path, monkeypatch, capsys):
