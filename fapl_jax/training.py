@@ -148,7 +148,8 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
                   init_params: Callable | None = None, validation: dict | None = None,
                   resume: bool = False, driver: DriverConfig = DriverConfig(),
                   log: CurveLog | None = None,
-                  on_chunk: Callable[[int], None] | None = None) -> tuple[Any, dict]:
+                  on_chunk: Callable[[int], None] | None = None,
+                  variant: dict | None = None) -> tuple[Any, dict]:
     """Train one FA head for all seeds; the chunked equivalent of ``vmap(make_train(...))``.
 
     Args:
@@ -157,6 +158,8 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
       validation: held-out samples for the greedy tsr curve (None: no validation column).
       resume: continue from ``out/resume/<name>.msgpack`` when it exists.
       on_chunk: called with the updates done after every chunk (tests, extra logging).
+      variant: what else makes this run (the head's options, a reward choice: JSON values);
+        a saved state is resumed only under the same.
     Returns (params [S, ...], history {loss, success, epsilon: [S, num_updates] np arrays}).
     """
     out = Path(out)
@@ -172,6 +175,8 @@ def train_chunked(spec: EpisodeSpec, qf: QFunction, cfg: dqn.DQNConfig, keys: ja
     finger = {"head": name, "config": {**dataclasses.asdict(cfg), "progress_every": None},
               "seeds": n_seeds, "chunk_updates": k, "keys": _sha(keys),
               "samples": _sha(samples)}
+    if variant:
+        finger["variant"] = variant
     rows, elapsed = [], 0.0
     if resume and path.is_file():
         state, hist, rows, elapsed = _load_state(path, task, state, hist, finger)

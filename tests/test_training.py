@@ -90,6 +90,8 @@ def test_resume_refuses_other_settings(setup, tmp_path):
         _run(setup, tmp_path, on_chunk=press_ctrl_c)
     with pytest.raises(UserError, match="other settings.*config"):
         _run(setup, tmp_path, resume=True, cfg=dataclasses.replace(CFG, learning_rate=0.5))
+    with pytest.raises(UserError, match="other settings.*variant"):
+        _run(setup, tmp_path, resume=True, variant={"reward": "binary"})
 
 
 def test_non_finite_loss_is_a_one_line_error(setup, tmp_path):

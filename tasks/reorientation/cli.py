@@ -61,6 +61,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first-action", choices=FIRST_ACTIONS, default="head",
                    help="who picks the first trial: the FA head (head, the default; Arch. 2 feeds E_o(o) at "
                         "t = 0) or pi0 (pi0, Fig. 1's a_0 = pi0(o)), in training and evaluation")
+    p.add_argument("--reward", choices=task.REWARDS, default="cost",
+                   help="the FA heads' DQN reward: cost (r = min(1, c_ref / cost) on a pass, the default "
+                        "reading of the paper's 'same as Xu et al.') or binary (r = 1 on a pass)")
     _add_label_args(p)
 
 
@@ -249,7 +252,7 @@ def train(args: argparse.Namespace) -> None:
               f"(pi0 cloned on the {len(table['index'])} train samples)")
     arch = {"freeze": args.freeze, "first_action": args.first_action}
     samples = learning.engine_samples(params0, geo, fa_table, args.freeze)
-    spec = task.episode_spec(c_ref)
+    spec = task.episode_spec(c_ref, args.reward)
     bandwidth, sweep = sp_sim.choose_bandwidth(spec, samples)
     print(f"SP-sim: bandwidth h = {bandwidth} chosen on the {args.fa_split} split (tsr "
           + ", ".join(f"{h}: {100 * v['tsr']:.2f}%" for h, v in sweep.items()) + ")")
@@ -267,7 +270,7 @@ def train(args: argparse.Namespace) -> None:
         keys = jax.random.split(jax.random.PRNGKey(args.seed + 1), args.seeds)
         params, hist = training.train_chunked(
             spec, qf, cfg, keys, samples, out=out, name=name, task=TASK, init_params=init,
-            resume=args.resume, log=curve_log,
+            resume=args.resume, log=curve_log, variant={"arch": arch, "reward": args.reward},
             driver=training.DriverConfig(chunk_updates=args.chunk_updates))
         tail = max(1, cfg.num_updates // 10)
         stats[name] = {"wall_time_s": round(time.time() - t0, 1),
@@ -276,14 +279,14 @@ def train(args: argparse.Namespace) -> None:
                            np.asarray(hist["success"])[:, -tail:].mean(1).tolist()}
         man = artifacts.make_manifest(TASK, args.seed, dataclasses.asdict(cfg), started,
                                       role=name, num_seeds=args.seeds, pi0_sha256=pi0_sha,
-                                      arch=arch, **stats[name])
+                                      arch=arch, reward=args.reward, **stats[name])
         files[f"{name}.msgpack"] = artifacts.save_checkpoint(out / f"{name}.msgpack", params, man)
         print(f"{name}: {stats[name]['wall_time_s']} s")
     files["pi0.msgpack"] = pi0_sha
     manifest = artifacts.make_manifest(
         TASK, args.seed, dataclasses.asdict(cfg), started, num_seeds=args.seeds, c_ref=c_ref,
         num_train=int(len(table["index"])), tables=checkout_relative(args.tables), labels=args.labels,
-        fa_split=args.fa_split, num_fa_tasks=int(len(fa_table["index"])), arch=arch,
+        fa_split=args.fa_split, num_fa_tasks=int(len(fa_table["index"])), arch=arch, reward=args.reward,
         physics=_outcome_shas(args, _train_splits(args)),
         tables_sha256={s: e.get("sha256") for s, e in tmanifest.get("splits", {}).items()},
         pi0={k: pi0_man.get(k) for k in ("config", "bc_loss", "test_top1_pass", "wall_time_s")},

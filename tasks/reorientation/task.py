@@ -53,10 +53,18 @@ def trial_reward(passed: np.ndarray | jax.Array, cost, c_ref: float):
     return xp.where(passed, xp.minimum(1.0, c_ref / safe), 0.0).astype(xp.float32)
 
 
-def episode_spec(c_ref: float) -> EpisodeSpec:
-    """25 candidates, T = 5, binary memory, table self-assessment, cost-shaped reward."""
-    return EpisodeSpec(num_actions=NUM_CANDIDATES, max_trials=MAX_TRIALS, memory="binary",
-                       reward=lambda passed, cost: trial_reward(passed, cost, c_ref))
+# The DQN reward: "cost" (above; the default reading of "the same as in Xu et al.") or
+# "binary", r = 1 on the passing trial as in the paper's other two tasks.
+REWARDS = ("cost", "binary")
+
+
+def episode_spec(c_ref: float, reward: str = "cost") -> EpisodeSpec:
+    """25 candidates, T = 5, binary memory, table self-assessment, the ``reward`` of REWARDS."""
+    if reward not in REWARDS:
+        raise ValueError(f"reward={reward!r}: expected one of {REWARDS}")
+    fn = ((lambda passed, cost: trial_reward(passed, cost, c_ref)) if reward == "cost"
+          else (lambda passed, cost: passed.astype(jnp.float32)))
+    return EpisodeSpec(num_actions=NUM_CANDIDATES, max_trials=MAX_TRIALS, memory="binary", reward=fn)
 
 
 def make_samples(prior: np.ndarray, features: np.ndarray, passed: np.ndarray,

@@ -127,6 +127,13 @@ def test_reward_formula():
     passed = np.array([True, True, False])
     cost = np.array([5.0, 20.0, np.inf], np.float32)
     np.testing.assert_allclose(task.trial_reward(passed, cost, 10.0), [1.0, 0.5, 0.0])
+    cost_r = task.episode_spec(10.0).reward(jnp.asarray(passed), jnp.asarray(cost))
+    binary = task.episode_spec(10.0, "binary").reward(jnp.asarray(passed), jnp.asarray(cost))
+    chex.assert_type(binary, jnp.float32)
+    np.testing.assert_allclose(cost_r, [1.0, 0.5, 0.0])
+    np.testing.assert_array_equal(binary, [1.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match="reward='shaped'"):
+        task.episode_spec(10.0, "shaped")
 
 
 def _known_rechoice_samples(n=32):
