@@ -16,6 +16,8 @@ cached once per sample; D starts as pi0's head):
   FMP-2    Q = D(f * (1 + G(GRU(e, h))))           e = E_o'(f) at t=0, E_m(m_t) after: two
                                                    conv encoders of one architecture at H/4,
                                                    a per-cell GRU at H/4, G zero-initialised
+  FMP-2    Q = D(GRU(e, h))  (arch "gru", L8)      e = f at t=0, E_m(m_t) after; a GRU per cell
+                                                   at H x W, nothing bypasses it
 """
 
 from __future__ import annotations
@@ -116,6 +118,7 @@ class CoarseEncoder(nn.Module):
 
     widths: tuple[int, int, int]
     out: int
+    zero_out: bool = True  # False: the projection's default (LeCun normal) init
 
     @nn.compact
     def __call__(self, x):
@@ -124,7 +127,8 @@ class CoarseEncoder(nn.Module):
         h = nn.relu(conv(self.widths[1])(h))
         h = nn.relu(conv(self.widths[2], dilation=2)(h))
         h = upsample(h, x.shape[0] // h.shape[0])
-        return nn.Dense(self.out, kernel_init=nn.initializers.zeros)(h)
+        init = nn.initializers.zeros if self.zero_out else nn.initializers.lecun_normal()
+        return nn.Dense(self.out, kernel_init=init)(h)
 
 
 class LearnedMemoryEncoder(nn.Module):
@@ -192,6 +196,66 @@ class RecurrentMemoryPolicy(nn.Module):
         return q.astype(jnp.float32), carry
 
 
+# L8 (`NoBypassPolicy`): f is scaled into the GRU's near-linear range and back for D.
+F_REF = 24.0      # about the largest E_o(o) value (f reaches ~22)
+GRU_GAIN = 0.3    # n = tanh(GRU_GAIN * f / F_REF) ~ GRU_GAIN * f / F_REF within 3% up to F_REF
+GATE_LOGIT = 4.0  # update gate at init: sigmoid(-4) = 0.02 at t = 0 (take e), 0.98 after (keep h;
+                  # 2% flows from E_m, so its gradient is not zero at the start)
+
+
+class CellGRU(nn.Module):
+    """A GRU applied to every cell: x [N, I], h [N, H] -> (h', h'). Initialised so that on a
+    first step (x's last channel 1, h = 0) h' ~ tanh(GRU_GAIN * x[:, :H]) and afterwards
+    (that channel 0) h' ~ h: the state starts as the observation and is mostly kept until
+    the memory inputs learn to change it. Other weights start at zero."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, h, x):
+        zeros = nn.initializers.zeros
+
+        def gain_init(key, shape, dtype=jnp.float32):  # [I, H]: GRU_GAIN on e, 0 on the flag
+            return GRU_GAIN * jnp.eye(shape[0], shape[1], dtype=dtype)
+
+        def gate_kernel(key, shape, dtype=jnp.float32):
+            return jnp.zeros(shape, dtype).at[-1].set(-2.0 * GATE_LOGIT)
+
+        dense = lambda name, kinit=zeros, binit=zeros: nn.Dense(  # noqa: E731
+            self.hidden, kernel_init=kinit, bias_init=binit, name=name)
+        r = nn.sigmoid(dense("ir")(x) + dense("hr")(h))
+        z = nn.sigmoid(dense("iz", gate_kernel, nn.initializers.constant(GATE_LOGIT))(x) + dense("hz")(h))
+        n = jnp.tanh(dense("in", gain_init)(x) + r * dense("hn")(h))
+        h = (1.0 - z) * n + z * h
+        return h, h
+
+
+class NoBypassPolicy(nn.Module):
+    """FMP-2 as the paper writes it (L8): Q = D(GRU(e, h)), nothing bypasses the GRU.
+
+    e = f / F_REF at t = 0 (pi0's E_o(o) at full resolution), E_m(m_t) after (the coarse
+    encoder at H/4, nearest-upsampled: the paper's full-resolution E_m costs ~30x, see L7);
+    one `CellGRU` per map cell, width c; D = pi0's head on h * F_REF / GRU_GAIN, so training
+    starts within the GRU's tanh distortion of pi0. carry: [H * W, c].
+    """
+
+    size: int
+    channels: int
+
+    @nn.compact
+    def __call__(self, features, memory, first, carry):
+        f = features.astype(jnp.float32)
+        c = self.channels
+        m = memory.reshape(self.size, self.size, 1)
+        e_mem = upsample(CoarseEncoder((8, 16, c), c, zero_out=False, name="memory_encoder")(
+            avg_pool(m, 4)), 4)  # not zero: the update gate's input weights need a gradient
+        e = jnp.where(first, f / F_REF, e_mem).reshape(-1, c)
+        x = jnp.concatenate([e, jnp.broadcast_to(first, (e.shape[0], 1)).astype(e.dtype)], -1)
+        carry, h = CellGRU(c, name="gru")(carry, x)
+        q = CalibratedHead(c, name="decoder")(h.reshape(self.size, self.size, c) * (F_REF / GRU_GAIN))
+        return q.astype(jnp.float32), carry
+
+
 Q_OFFSET = 3.0  # initial beta: sigmoid(log p + 3) ~ 0.5 at a typical pi0 peak (p ~ 0.05)
 
 
@@ -218,6 +282,9 @@ class CalibratedHead(nn.Module):
 # FMP-1.5's memory encoder: "paper" (FullMemoryEncoder) or "coarse" (LearnedMemoryEncoder).
 # A head's run manifest records it as "arch"; heads from before it was recorded are "coarse".
 FMP15_ENCODERS = ("paper", "coarse")
+# FMP-2's decoder input (L8): "bypass" (f * (1 + G(h)), `RecurrentMemoryPolicy`; recorded as
+# no arch) or "gru" (D(GRU(e)) alone, `NoBypassPolicy`).
+FMP2_DECODERS = ("bypass", "gru")
 DEFAULT_ARCH = {"FMP-1": None, "FMP-1.5": "paper", "FMP-2": None}
 LEGACY_ARCH = {"FMP-1": None, "FMP-1.5": "coarse", "FMP-2": None}
 
@@ -244,6 +311,11 @@ def fa_qfunction(method: str, size: int, channels: int, arch: str | None = None)
         module = FMP1(memory_encoder=encoder, decoder=CalibratedHead(channels))
         return q_from_module(module, lambda: ())
     if method == "FMP-2":
+        if arch not in (None,) + FMP2_DECODERS:
+            raise ValueError(f"FMP-2 decoder input {arch!r}: use one of {FMP2_DECODERS}")
+        if arch == "gru":
+            module = NoBypassPolicy(size, channels)
+            return q_from_module(module, lambda: jnp.zeros((size * size, channels), jnp.float32))
         module = RecurrentMemoryPolicy(size, channels)
         hidden, cells = module.hidden, (size // 4) ** 2
         return q_from_module(module, lambda: jnp.zeros((cells, hidden), jnp.float32))

@@ -60,7 +60,7 @@ def test_pi0_and_fa_head_shapes_are_finite():
                                 np.array([[3, 4], [10, 10], [31, 0]]))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     spec = task.episode_spec(5, SIZE)
-    variants = [(m, None) for m in task.FA_METHODS] + [("FMP-1.5", "coarse")]
+    variants = [(m, None) for m in task.FA_METHODS] + [("FMP-1.5", "coarse"), ("FMP-2", "gru")]
     for method, arch in variants:
         qf = task.fa_qfunction(method, SIZE, ncfg.c1, arch)
         qp = task.init_from_pi0(qf, obs0, params["head"])(jax.random.PRNGKey(0))
@@ -68,7 +68,8 @@ def test_pi0_and_fa_head_shapes_are_finite():
         chex.assert_shape(q, (SIZE * SIZE,))
         chex.assert_tree_all_finite((q, carry))
         # D starts as pi0's head: with an all-ones memory every head gives
-        # sigmoid(log_softmax(pi0 logits) + beta0), i.e. pi0's ranking
+        # sigmoid(log_softmax(pi0 logits) + beta0), i.e. pi0's ranking (FMP-2 "gru": within
+        # its GRU's tanh distortion of it)
         want = jax.nn.sigmoid(jax.nn.log_softmax(logits) + task.Q_OFFSET)
         np.testing.assert_allclose(np.asarray(q), np.asarray(want), rtol=2e-2, atol=2e-3)
         final, rec = episode.batch_rollout(spec, policies.greedy_policy(qf), qp, samples,
@@ -117,3 +118,26 @@ def test_legacy_configs_read_as_what_they_ran():
     assert (bcfg.target, dcfg.fa_layouts) == ("gaussian", "any")
     assert (pi0.Pi0Config().target, presets.configs("default")[0].fa_layouts) == ("dsom", "test")
     assert task.head_arch("FMP-1.5", {}) == "coarse" and task.DEFAULT_ARCH["FMP-1.5"] == "paper"
+
+
+def test_no_bypass_fmp2_starts_near_pi0_and_keeps_its_state():
+    """FMP-2 "gru" (L8): on features as large as pi0's (up to ~22) the first step's Q ranks
+    cells like pi0's head (the GRU's tanh distortion only), its carry is [H*W, c], and a step
+    with an all-ones memory keeps the state (the update gate starts closed after t = 0)."""
+    c = 8
+    f = 22.0 * jax.random.uniform(jax.random.PRNGKey(0), (SIZE, SIZE, c))
+    obs = {"features": f, "prior": jnp.zeros(SIZE * SIZE)}
+    qf = task.fa_qfunction("FMP-2", SIZE, c, "gru")
+    head = task.fa_qfunction("FMP-1", SIZE, c).init(jax.random.PRNGKey(1), obs)["decoder"]["head"]
+    qp = task.init_from_pi0(qf, obs, head)(jax.random.PRNGKey(2))
+    q0, carry = qf.apply(qp, obs, jnp.ones(SIZE * SIZE), jnp.array(True), qf.init_carry())
+    chex.assert_shape(carry, (SIZE * SIZE, c))
+    fmp1 = task.fa_qfunction("FMP-1", SIZE, c)
+    want, _ = fmp1.apply(task.init_from_pi0(fmp1, obs, head)(jax.random.PRNGKey(2)), obs,
+                         jnp.ones(SIZE * SIZE), jnp.array(True), ())
+    assert int(q0.argmax()) == int(want.argmax())
+    assert float(jnp.corrcoef(q0, want)[0, 1]) > 0.999
+    q1, _ = qf.apply(qp, obs, jnp.ones(SIZE * SIZE), jnp.array(False), carry)
+    np.testing.assert_allclose(np.asarray(q1), np.asarray(q0), atol=0.05)
+    with pytest.raises(ValueError, match="FMP-2 decoder input 'deep'"):
+        task.fa_qfunction("FMP-2", SIZE, c, "deep")
