@@ -102,9 +102,9 @@ def add_train_args(p: argparse.ArgumentParser) -> None:
                    help="FMP-1.5's memory encoder: paper (the observation encoder's "
                    "architecture on m_t at full resolution) or coarse (at H/4, the shipped "
                    "heads')")
-    p.add_argument("--fmp2-decoder", choices=task.FMP2_DECODERS, default="bypass",
-                   help="FMP-2's decoder input (L8): bypass (D reads f gated by the GRU, the default "
-                   "and shipped heads') or gru (the paper's Q = D(GRU(e)), a GRU per cell at H x W)")
+    p.add_argument("--fmp2-decoder", choices=task.FMP2_DECODERS, default=task.DEFAULT_ARCH["FMP-2"],
+                   help="FMP-2's decoder input (L8): gru (the paper's Q = D(GRU(e)), a GRU per cell at "
+                   "H x W; default) or bypass (D reads f gated by a GRU at H/4: the previous release's)")
     p.add_argument("--retrain-pi0", action="store_true", help="ignore a pi0 already in --out")
     p.add_argument("--dsom-train", help="train on a DSOM (AdaM_MCL) folder instead of the "
                    "generated data: pi0 on it (its train/), the FA heads on --dsom-fa")
@@ -240,8 +240,7 @@ def train(args: argparse.Namespace) -> None:
     cfg = dataclasses.replace(task.DEFAULT_DQN, num_updates=args.num_updates,
                               learning_rate=args.lr, weight_decay=args.weight_decay,
                               progress_every=max(1, args.num_updates // 100))
-    archs = dict(task.DEFAULT_ARCH, **{"FMP-1.5": args.fmp15_encoder,
-                                        "FMP-2": None if args.fmp2_decoder == "bypass" else args.fmp2_decoder})
+    archs = dict(task.DEFAULT_ARCH, **{"FMP-1.5": args.fmp15_encoder, "FMP-2": args.fmp2_decoder})
     run_path = out / "manifest.json"
     previous = json.loads(run_path.read_text()).get("heads", {}) if run_path.is_file() else {}
     heads = {h: v for h, v in previous.items() if _fa_checkpoint(out, *_split_head(h)).is_file()}

@@ -13,11 +13,11 @@ cached once per sample; D starts as pi0's head):
                                                    decoder) on m_t at H x W; "coarse": the
                                                    map-encoder convs at H/4, upsampled; both
                                                    with a zero-initialised output
-  FMP-2    Q = D(f * (1 + G(GRU(e, h))))           e = E_o'(f) at t=0, E_m(m_t) after: two
-                                                   conv encoders of one architecture at H/4,
-                                                   a per-cell GRU at H/4, G zero-initialised
-  FMP-2    Q = D(GRU(e, h))  (arch "gru", L8)      e = f at t=0, E_m(m_t) after; a GRU per cell
+  FMP-2    Q = D(GRU(e, h))  ("gru", default; L8)  e = f at t=0, E_m(m_t) after; a GRU per cell
                                                    at H x W, nothing bypasses it
+           Q = D(f * (1 + G(GRU(e, h))))           "bypass": e = E_o'(f) at t=0, E_m(m_t) after,
+                                                   two conv encoders of one architecture at H/4,
+                                                   a per-cell GRU at H/4, G zero-initialised
 """
 
 from __future__ import annotations
@@ -282,11 +282,11 @@ class CalibratedHead(nn.Module):
 # FMP-1.5's memory encoder: "paper" (FullMemoryEncoder) or "coarse" (LearnedMemoryEncoder).
 # A head's run manifest records it as "arch"; heads from before it was recorded are "coarse".
 FMP15_ENCODERS = ("paper", "coarse")
-# FMP-2's decoder input (L8): "bypass" (f * (1 + G(h)), `RecurrentMemoryPolicy`; recorded as
-# no arch) or "gru" (D(GRU(e)) alone, `NoBypassPolicy`).
-FMP2_DECODERS = ("bypass", "gru")
-DEFAULT_ARCH = {"FMP-1": None, "FMP-1.5": "paper", "FMP-2": None}
-LEGACY_ARCH = {"FMP-1": None, "FMP-1.5": "coarse", "FMP-2": None}
+# FMP-2's decoder input (L8): "gru" (D(GRU(e)) alone, `NoBypassPolicy`, the paper's) or
+# "bypass" (D(f * (1 + G(h))), `RecurrentMemoryPolicy`; heads without an arch are these).
+FMP2_DECODERS = ("gru", "bypass")
+DEFAULT_ARCH = {"FMP-1": None, "FMP-1.5": "paper", "FMP-2": "gru"}
+LEGACY_ARCH = {"FMP-1": None, "FMP-1.5": "coarse", "FMP-2": "bypass"}
 
 
 def head_arch(method: str, info: dict) -> str | None:
@@ -311,7 +311,7 @@ def fa_qfunction(method: str, size: int, channels: int, arch: str | None = None)
         module = FMP1(memory_encoder=encoder, decoder=CalibratedHead(channels))
         return q_from_module(module, lambda: ())
     if method == "FMP-2":
-        if arch not in (None,) + FMP2_DECODERS:
+        if arch not in FMP2_DECODERS:
             raise ValueError(f"FMP-2 decoder input {arch!r}: use one of {FMP2_DECODERS}")
         if arch == "gru":
             module = NoBypassPolicy(size, channels)

@@ -60,7 +60,7 @@ def test_pi0_and_fa_head_shapes_are_finite():
                                 np.array([[3, 4], [10, 10], [31, 0]]))
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     spec = task.episode_spec(5, SIZE)
-    variants = [(m, None) for m in task.FA_METHODS] + [("FMP-1.5", "coarse"), ("FMP-2", "gru")]
+    variants = [(m, None) for m in task.FA_METHODS] + [("FMP-1.5", "coarse"), ("FMP-2", "bypass")]
     for method, arch in variants:
         qf = task.fa_qfunction(method, SIZE, ncfg.c1, arch)
         qp = task.init_from_pi0(qf, obs0, params["head"])(jax.random.PRNGKey(0))
@@ -118,6 +118,7 @@ def test_legacy_configs_read_as_what_they_ran():
     assert (bcfg.target, dcfg.fa_layouts) == ("gaussian", "any")
     assert (pi0.Pi0Config().target, presets.configs("default")[0].fa_layouts) == ("dsom", "test")
     assert task.head_arch("FMP-1.5", {}) == "coarse" and task.DEFAULT_ARCH["FMP-1.5"] == "paper"
+    assert task.head_arch("FMP-2", {}) == "bypass" and task.DEFAULT_ARCH["FMP-2"] == "gru"
 
 
 def test_no_bypass_fmp2_starts_near_pi0_and_keeps_its_state():
