@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -105,11 +105,17 @@ def _jitted_run_all(spec: EpisodeSpec, signature: tuple):
     return jax.jit(run_all)
 
 
-def method_keys(methods: dict[str, Method], key: jax.Array, n: int) -> dict:
-    """``batch_rollout``'s sample keys [S, n] per method: per method a key, per seed a key."""
-    names = sorted(methods)
+def method_keys(methods: dict[str, Method], key: jax.Array, n: int,
+                key_names: Sequence[str] | None = None) -> dict:
+    """``batch_rollout``'s sample keys [S, n] per method: per method a key, per seed a key.
+
+    ``key`` is split over the sorted ``key_names`` (default: the methods given): a task that
+    passes its full method list gives each method the same draws whichever subset it
+    evaluates (a run folder without some heads), so RE and LPRE pair across such runs."""
+    names = sorted(set(key_names or ()) | set(methods))
     split = lambda k, s: jax.vmap(lambda sk: jax.random.split(sk, n))(jax.random.split(k, s))  # noqa: E731
-    return {m: split(k, methods[m].num_seeds) for m, k in zip(names, jax.random.split(key, len(names)))}
+    return {m: split(k, methods[m].num_seeds)
+            for m, k in zip(names, jax.random.split(key, len(names))) if m in methods}
 
 
 def run_with_keys(spec: EpisodeSpec, methods: dict[str, Method], samples: dict, keys: dict,
@@ -128,14 +134,15 @@ def run_with_keys(spec: EpisodeSpec, methods: dict[str, Method], samples: dict, 
 
 
 def run_methods(spec: EpisodeSpec, methods: dict[str, Method], samples: dict,
-                key: jax.Array, strategy: str = "one_pass") -> dict[str, dict]:
-    """Every method on every sample (keys: `method_keys`) by ``strategy``, one of STRATEGIES
-    (the module docstring says which pays where; all give the same arrays).
+                key: jax.Array, strategy: str = "one_pass",
+                key_names: Sequence[str] | None = None) -> dict[str, dict]:
+    """Every method on every sample (keys: `method_keys`, over ``key_names``) by ``strategy``,
+    one of STRATEGIES (the module docstring says which pays where; all give the same arrays).
     Per method ``{"passed", "trials", "cost"}`` [S, N], ``"actions"`` [S, N, T]."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy {strategy!r}: use one of {', '.join(STRATEGIES)}")
     n = jax.tree_util.tree_leaves(samples)[0].shape[0]
-    keys = method_keys(methods, key, n)
+    keys = method_keys(methods, key, n, key_names)
     staged = closed_loop(methods)
     if strategy == "compacted":
         staged = [m for m in staged if methods[m].params is not None]

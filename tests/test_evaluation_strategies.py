@@ -136,3 +136,25 @@ def test_compacted_evaluation_leaves_several_devices_to_the_sharded_pass(monkeyp
 def test_an_unknown_strategy_is_refused():
     with pytest.raises(ValueError, match="strategy 'fast': use one of one_pass, two_stage"):
         evaluation.run_methods(EpisodeSpec(num_actions=4), {}, {}, jax.random.PRNGKey(0), "fast")
+
+
+def test_method_keys_do_not_depend_on_the_subset_evaluated():
+    """Over a task's full method list (key_names) a method draws the same keys whichever
+    subset is evaluated; with all of them given they are the keys of the default split, so
+    full evaluations are unchanged; a random policy then rolls out the same episodes."""
+    re = evaluation.Method(policies.random_exploration(), None, False, 3)
+    sp = evaluation.Method(policies.sorting_policy(), None, False, 1)
+    full = {"LPRE": evaluation.Method(policies.learned_then_random(), None, False, 2),
+            "RE": re, "SP": sp, "FMP-1": sp}
+    key, names = jax.random.PRNGKey(5), ["RE", "LPRE", "SP", "FMP-1"]
+    want = evaluation.method_keys(full, key, 10)
+    np.testing.assert_array_equal(evaluation.method_keys(full, key, 10, names)["RE"], want["RE"])
+    subset = evaluation.method_keys({"RE": re, "SP": sp}, key, 10, names)
+    assert set(subset) == {"RE", "SP"}
+    np.testing.assert_array_equal(subset["RE"], want["RE"])
+    assert not np.array_equal(evaluation.method_keys({"RE": re, "SP": sp}, key, 10)["RE"], want["RE"])
+    spec = EpisodeSpec(num_actions=6, memory="normalized")
+    samples = table_samples(jax.random.PRNGKey(1), 10, 6, 1, 1.0)
+    a = evaluation.run_methods(spec, full, samples, key, key_names=names)["RE"]["actions"]
+    b = evaluation.run_methods(spec, {"RE": re}, samples, key, key_names=names)["RE"]["actions"]
+    np.testing.assert_array_equal(a, b)

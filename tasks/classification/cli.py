@@ -229,7 +229,7 @@ def _rollouts_in_batches(spec, methods, logits, labels, key, batch: int) -> dict
         idx = np.arange(lo, lo + batch) % n
         samples = task.make_samples(logits[idx], labels[idx])
         r = evaluation.run_methods(spec, methods, samples, jax.random.fold_in(key, i),
-                                   strategy="two_stage")
+                                   strategy="two_stage", key_names=ORDER)
         keep = min(batch, n - lo)
         parts.append(jax.tree_util.tree_map(lambda x: x[:, :keep], r))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *parts)

@@ -472,7 +472,8 @@ def evaluate(args: argparse.Namespace) -> None:
             bar.set_postfix_str(f"k={k} {name}")
             key, k_roll, k_boot = jax.random.split(key, 3)
             t0 = time.time()
-            rollouts = evaluation.run_methods(spec, methods, s, k_roll, strategy="compacted")
+            rollouts = evaluation.run_methods(spec, methods, s, k_roll, strategy="compacted",
+                                              key_names=ORDER)
             summaries = evaluation.summarize_methods(rollouts, k_boot)
             per_seq[name] = {
                 "split": name, "num_samples": int(len(splits[name]["poses"])),

@@ -378,7 +378,7 @@ def evaluate(args: argparse.Namespace) -> None:
         methods["SP-sim"] = evaluation.Method(sp_sim.sp_sim_policy(), np.float32(bandwidth), False, 1)
     order = [m for m in ORDER if m in methods]
     key_roll, key_boot = jax.random.split(jax.random.PRNGKey(args.seed))
-    rollouts = evaluation.run_methods(spec, methods, samples, key_roll)
+    rollouts = evaluation.run_methods(spec, methods, samples, key_roll, key_names=ORDER)
     summaries = evaluation.summarize_methods(rollouts, key_boot)
     executed = _executed(args, rollouts, test)
     for name, column in (executed or {}).items():
