@@ -34,8 +34,14 @@ FIRST_ACTIONS = ("head", "pi0")
 def head_qf(name: str, arch: dict):
     """The Q-function of head ``name`` under a run's ``arch`` (its manifest's; the defaults
     for runs that predate it): the E_o part DQN trains (``freeze``) and who picks a_0."""
-    qf = QFS[name](arch.get("freeze", "encoder"))
-    return policies.first_from_prior(qf) if arch.get("first_action", "head") == "pi0" else qf
+    freeze = arch.get("freeze", "encoder") if isinstance(arch, dict) else None
+    first = arch.get("first_action", "head") if isinstance(arch, dict) else None
+    if freeze not in task.FREEZE or first not in FIRST_ACTIONS:
+        raise UserError(f"the run manifest's arch {arch!r} is not one this code reads (freeze in "
+                        f"{task.FREEZE}, first_action in {FIRST_ACTIONS}): retrain with python train.py "
+                        f"--task {TASK}")
+    qf = QFS[name](freeze)
+    return policies.first_from_prior(qf) if first == "pi0" else qf
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
