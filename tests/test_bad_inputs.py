@@ -225,7 +225,7 @@ CASES = [
                                         str(10**12), "--out", "{tmp}/o"],
      ["--num-updates 1000000000000", "GiB", "history", "lower --seeds or --num-updates"]),
     ("reo-train-physics-labels-shipped", T + ["--task", "reorientation", "--labels", "physics", "--out", "{tmp}/o"],
-     ["no train outcomes", "--tables data/reorientation/tables_v3 --physics data/reorientation/physics_v3"]),
+     ["no dqn outcomes", "or pass --fa-split train"]),
     ("reo-train-weight-decay", T + ["--task", "reorientation", "--weight-decay", "2", "--out", "{tmp}/o"],
      ["--weight-decay 2", "[0, 1)"]),
     ("reo-train-seeds-1e7", T + ["--task", "reorientation", "--seeds", str(10**7),

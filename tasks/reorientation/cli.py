@@ -131,9 +131,11 @@ def _check_labels(args, splits: tuple[str, ...], physics_alone: bool) -> None:
             physics.load_outcomes(_physics_dir(args), split, args.tables)
         except UserError as exc:
             if args.physics is None and Path(args.tables).resolve() == learning.TABLES.resolve():
-                raise UserError(f"{exc}; or train on generator 3.0's, whose outcomes are complete: "
-                                "--tables data/reorientation/tables_v3 --physics data/reorientation/physics_v3 "
-                                "--fa-split train") from None
+                hint = ("or pass --fa-split train (the shipped outcomes cover train, test and test2)"
+                        if split == "dqn" else "or train on generator 3.0's, whose outcomes are complete: "
+                        "--tables data/reorientation/tables_v3 --physics data/reorientation/physics_v3 "
+                        "--fa-split train")
+                raise UserError(f"{exc}; {hint}") from None
             raise
 
 
