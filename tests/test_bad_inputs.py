@@ -84,6 +84,10 @@ def _setup(tmp: Path) -> None:
     (tmp / f"{PLUGIN}.py").write_text(PLUGIN_SOURCE)
     (tmp / "broken_plugin.py").write_text("raise ImportError('needs a library it lacks')\n")
     _mixed_run(tmp / "done", tmp / "mixed")
+    shutil.copytree(DATA / "localization", tmp / "loc_bad_arch")  # a head variant this code lacks
+    run = json.loads((tmp / "loc_bad_arch" / "manifest.json").read_text())
+    run["heads"]["k15/FMP-2"]["arch"] = "deep"
+    (tmp / "loc_bad_arch" / "manifest.json").write_text(json.dumps(run))
 
 
 def _mixed_run(done: Path, mixed: Path) -> None:
@@ -248,6 +252,10 @@ CASES = [
     ("cls-eval-mixed-pi0", E + ["--task", "classification", "--checkpoints", "{tmp}/mixed",
                                 "--out", "{tmp}/o"],
      ["fmp2.msgpack was trained against another pi0", "mixes two runs", "--force"]),
+    # a head variant the manifest names and this code does not build: refused before any work
+    ("loc-eval-unknown-head-arch", E + ["--task", "localization", "--checkpoints", "{tmp}/loc_bad_arch",
+                                        "--out", "{tmp}/o"],
+     ["FMP-2 head has arch 'deep'", "'gru', 'bypass'", "retrain"]),
     # the hint of a damaged checkpoint is a command that is accepted (--force: a complete run)
     ("cls-eval-damaged-checkpoint-hint", E + ["--task", "classification", "--checkpoints",
                                               "{tmp}/done_damaged", "--out", "{tmp}/o"],

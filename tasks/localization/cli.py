@@ -434,6 +434,9 @@ def evaluate(args: argparse.Namespace) -> None:
     dcfg, ncfg, _ = presets.from_manifest(manifest["config"])
     size = dcfg.size
     trained_ks = sorted({_split_head(h)[0] for h in manifest["heads"]})
+    for head, info in manifest["heads"].items():  # an unknown arch is refused before any work
+        if _split_head(head)[1] in task.FA_METHODS:
+            task.head_arch(_split_head(head)[1], info)
     ks = trained_ks if args.k == "all" else parse_ks(args.k, size)
     if not ks:
         raise UserError(f"--checkpoints {ckpt} has no trained heads; train with --k")

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fapl_jax.dqn import DQNConfig
+from fapl_jax.errors import UserError
 from fapl_jax.heads import FMP1
 from fapl_jax.policies import Policy, QFunction, greedy_policy, q_from_module
 from fapl_jax.spec import EpisodeSpec
@@ -289,9 +290,17 @@ DEFAULT_ARCH = {"FMP-1": None, "FMP-1.5": "paper", "FMP-2": "gru"}
 LEGACY_ARCH = {"FMP-1": None, "FMP-1.5": "coarse", "FMP-2": "bypass"}
 
 
+ARCHS = {"FMP-1": (None,), "FMP-1.5": FMP15_ENCODERS, "FMP-2": FMP2_DECODERS}
+
+
 def head_arch(method: str, info: dict) -> str | None:
-    """The architecture variant of a trained head from its run-manifest entry."""
-    return info.get("arch", LEGACY_ARCH[method])
+    """The architecture variant of a trained head from its run-manifest entry (one-line
+    error for a variant this code does not build)."""
+    arch = info.get("arch", LEGACY_ARCH[method])
+    if arch not in ARCHS[method]:
+        raise UserError(f"the run manifest's {method} head has arch {arch!r}; this code builds "
+                        f"{[a for a in ARCHS[method] if a]}: retrain it with python train.py --task localization")
+    return arch
 
 
 @functools.cache

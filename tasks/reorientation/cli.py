@@ -31,17 +31,23 @@ QFS = {"fmp1": task.fmp1, "fmp2": task.fmp2}
 FIRST_ACTIONS = ("head", "pi0")
 
 
-def head_qf(name: str, arch: dict):
-    """The Q-function of head ``name`` under a run's ``arch`` (its manifest's; the defaults
-    for runs that predate it): the E_o part DQN trains (``freeze``) and who picks a_0."""
-    freeze = arch.get("freeze", "encoder") if isinstance(arch, dict) else None
-    first = arch.get("first_action", "head") if isinstance(arch, dict) else None
-    if freeze not in task.FREEZE or first not in FIRST_ACTIONS:
+def run_arch(manifest: dict) -> dict:
+    """A run manifest's head options (``freeze``, ``first_action``), the defaults filled in for
+    runs that predate them; a value this code does not build is a one-line error."""
+    arch = manifest.get("arch") or {}
+    full = {"freeze": "encoder", "first_action": "head", **arch} if isinstance(arch, dict) else {}
+    if full.get("freeze") not in task.FREEZE or full.get("first_action") not in FIRST_ACTIONS:
         raise UserError(f"the run manifest's arch {arch!r} is not one this code reads (freeze in "
                         f"{task.FREEZE}, first_action in {FIRST_ACTIONS}): retrain with python train.py "
                         f"--task {TASK}")
-    qf = QFS[name](freeze)
-    return policies.first_from_prior(qf) if first == "pi0" else qf
+    return full
+
+
+def head_qf(name: str, arch: dict):
+    """The Q-function of head ``name`` under ``arch`` (`run_arch`, or a training run's flags):
+    the E_o part DQN trains (``freeze``) and who picks a_0 (``first_action``)."""
+    qf = QFS[name](arch["freeze"])
+    return policies.first_from_prior(qf) if arch["first_action"] == "pi0" else qf
 
 
 def add_train_args(p: argparse.ArgumentParser) -> None:
@@ -313,6 +319,7 @@ def oracle_policy() -> Policy:
 def _load_run(ckpt: Path, tables: str, relabel=lambda table: table, split: str = "test"):
     """(``split`` table as stored, engine samples of ``relabel(table)``, FA params, manifest, c_ref)."""
     manifest = run_folder.read_run_manifest(ckpt, TASK, ("c_ref", "num_seeds"))
+    arch = run_arch(manifest)  # before any work
     try:
         c_ref, num_seeds = float(manifest["c_ref"]), int(manifest["num_seeds"])
     except (ValueError, TypeError) as exc:
@@ -322,8 +329,7 @@ def _load_run(ckpt: Path, tables: str, relabel=lambda table: table, split: str =
     geo = learning.load_geometry(tmanifest)
     params0, _ = run_folder.load_run_checkpoint(
         ckpt / "pi0.msgpack", run_folder.param_template(lambda: learning.pi0_template(geo)), TASK)
-    arch = manifest.get("arch") or {}
-    samples = learning.engine_samples(params0, geo, relabel(test), arch.get("freeze", "encoder"))
+    samples = learning.engine_samples(params0, geo, relabel(test), arch["freeze"])
     obs0 = jax.tree_util.tree_map(lambda x: x[0], samples["obs"])
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     fa = {}
@@ -370,7 +376,7 @@ def evaluate(args: argparse.Namespace) -> None:
     if trained_labels != args.labels:
         print(f"note: --checkpoints {ckpt} were trained under --labels {trained_labels}; "
               f"evaluating under --labels {args.labels}")
-    spec, arch = task.episode_spec(c_ref), train_manifest.get("arch") or {}
+    spec, arch = task.episode_spec(c_ref), run_arch(train_manifest)
     num_seeds = int(jax.tree_util.tree_leaves(fa["fmp1"])[0].shape[0])
     bandwidth = (train_manifest.get("sp_sim") or {}).get("bandwidth")
     if bandwidth is None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from fapl_jax import dqn, episode, policies
+from fapl_jax.errors import UserError
 from tasks.localization import pi0, presets, task
 
 SIZE = 32
@@ -119,6 +120,9 @@ def test_legacy_configs_read_as_what_they_ran():
     assert (pi0.Pi0Config().target, presets.configs("default")[0].fa_layouts) == ("dsom", "test")
     assert task.head_arch("FMP-1.5", {}) == "coarse" and task.DEFAULT_ARCH["FMP-1.5"] == "paper"
     assert task.head_arch("FMP-2", {}) == "bypass" and task.DEFAULT_ARCH["FMP-2"] == "gru"
+    for method, bad in (("FMP-1.5", "deep"), ("FMP-2", "deep"), ("FMP-1", "gru")):
+        with pytest.raises(UserError, match=f"{method} head has arch 'deep'|{method} head has arch 'gru'"):
+            task.head_arch(method, {"arch": bad})
 
 
 def test_no_bypass_fmp2_starts_near_pi0_and_keeps_its_state():

@@ -256,7 +256,7 @@ def test_paper_freeze_set_and_a0_from_pi0_train_and_evaluate(tmp_path):
         np.testing.assert_array_equal(r[name]["actions"][:, :, 0], np.broadcast_to(first, (2, len(first))))
     from fapl_jax.errors import UserError
     with pytest.raises(UserError, match="arch .* is not one this code reads"):
-        cli.head_qf("fmp1", {"freeze": "everything"})
+        cli.run_arch({"arch": {"freeze": "everything"}})
 
 
 def test_pi0_is_reused_only_for_the_same_train_table(geometry, tables_dir, tmp_path, monkeypatch, capsys):
