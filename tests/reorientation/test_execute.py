@@ -307,3 +307,18 @@ def test_settings_flag_picks_a_preset_and_the_report_records_it(tmp_path):
     assert not st["sleep"] and not st["kinematic_free"]
     from tasks.reorientation.physics.cli import PRESET_NAMES
     assert set(PRESET_NAMES) == set(sc.PRESETS)
+
+
+def test_rerun_of_a_finished_outcomes_run_executes_nothing(tmp_path, monkeypatch):
+    """The progress file stays as the per-plan record: the same command after a finished run reports
+    the same outcomes without executing a plan (a rerun must not cost the split's hours again)."""
+    out, j1, j2 = tmp_path / "phys", tmp_path / "a.json", tmp_path / "b.json"
+    argv = ["--split", "test", "--sample", "2", "--seed", "0", "--outcomes", str(out)]
+    assert main(argv + ["--json", str(j1)]) == 0
+    npz = (out / "test.outcomes.npz").read_bytes()
+    monkeypatch.setattr(batch, "execute_plans", lambda *a, **k: pytest.fail("a finished plan ran again"))
+    monkeypatch.setattr(batch, "runner", lambda *a, **k: pytest.fail("a worker pool started again"))
+    assert main(argv + ["--json", str(j2)]) == 0
+    a, b = json.loads(j1.read_text()), json.loads(j2.read_text())
+    assert a["outcomes"] == b["outcomes"] and len(a["outcomes"]) == 2
+    assert (out / "test.outcomes.npz").read_bytes() == npz

@@ -177,7 +177,9 @@ def execute_resumable(inp: dict, chosen: np.ndarray, st: sc.Settings, workers: i
     todo = [int(p) for p in chosen if int(p) not in done]
     if done:
         log(f"resuming: {len(done)} of {len(chosen)} plans already in {progress}")
-    with runner(workers if todo else 1) as pool:   # one pool for every chunk: models built once
+    if not todo:
+        return [done[int(p)] for p in chosen]
+    with runner(workers) as pool:   # one pool for every chunk: models built once
         for start in range(0, len(todo), chunk):
             outs = execute_plans(inp, np.asarray(todo[start:start + chunk]), st, workers, pool, on_done)
             with open(progress, "a") as f:

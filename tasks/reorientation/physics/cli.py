@@ -11,7 +11,8 @@ dropped, touched nothing it should not) or one reason. ``--json`` writes the rep
 succeeded, agreement, reasons, per object, grasp closure, per-plan outcomes; timings apart
 under ``timing``), ``--outcomes DIR`` ships the outcomes beside a manifest for
 ``--labels physics`` (resumable: an interrupted run picks up from the last finished chunk
-of 64 plans in ``DIR/.<split>.progress.jsonl``), ``--render PATH`` draws a frame strip of one success and one failure.
+of 64 plans in ``DIR/.<split>.progress.jsonl``, which stays as the per-plan record, so the same
+command after a finished run executes nothing and reports again), ``--render PATH`` draws a frame strip of one success and one failure.
 Needs the ``[sim]`` extra (mujoco); the outcomes do not depend on ``--workers``.
 
 Every flag and path is checked before a plan runs (`check_args`; the plan-count bounds once the
@@ -279,8 +280,6 @@ def _ship(a, inp, chosen, outcomes, rep) -> None:
         "workers": a.workers, "cpu_seconds_executions": rep["timing"]["cpu_seconds_executions"],
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     batch.write_json(mpath, man)
-    if os.path.exists(_progress_path(a)):
-        os.unlink(_progress_path(a))
 
 
 def _kept(a) -> str:
