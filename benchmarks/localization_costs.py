@@ -1,12 +1,14 @@
 """Localization training costs: pi0 behaviour cloning per epoch, DQN seconds per update per head.
 
-    python benchmarks/localization_costs.py [--seed S] [--bc-steps 6] [--dqn-updates 6]
+    python benchmarks/localization_costs.py [--seed S] [--bc-steps 6] [--dqn-updates 6] [--narrow-reps 20]
 
 Short measurement runs on random inputs of the real shapes (128 x 128 maps, the default
 NetConfig/Pi0Config/DQN config; costs do not depend on the values): ``--bc-steps`` Adam
 steps of pi0 BC (batch 16) after a warm-up pass, scaled to one epoch of the default data
 (24 maps x 160 poses); ``--dqn-updates`` DQN updates of each FA head (k = 15, 1 seed) after
-a compiling run. Wall and process CPU seconds (the machine may be shared: the load
+a compiling run; ``--narrow-reps`` calls of `task.NarrowDense` against nn.Dense on the
+shapes of FMP-2's per-cell GRU (16 episodes x 128 x 128 cells, 9 -> 8 features; forward and
+gradient), their ratio measured in this run. Wall and process CPU seconds (the machine may be shared: the load
 average is printed). Last line JSON.
 """
 
@@ -70,12 +72,27 @@ def dqn_seconds_per_update(key, method: str, updates: int) -> float:
     return _timed(lambda: run(keys, samples), updates)
 
 
+def narrow_dense_seconds(key, reps: int) -> dict[str, float]:
+    """Seconds per forward + gradient of nn.Dense and `task.NarrowDense` (same parameters) on
+    x [16 * 128 * 128, 9] -> 8, the shapes of one chunk of FMP-2's `task.CellGRU` gates."""
+    import flax.linen as nn
+    x = jax.random.normal(key, (16 * 128 * 128, 9))
+    out = {}
+    params = nn.Dense(8).init(key, x)
+    for name, layer in (("dense", nn.Dense(8)), ("narrow", task.NarrowDense(8))):
+        f = jax.jit(jax.value_and_grad(lambda p, x: jnp.tanh(layer.apply(p, x)).sum()))
+        jax.block_until_ready(f(params, x))  # compile
+        out[name] = _timed(lambda: [f(params, x) for _ in range(reps)][-1], reps)[0]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bc-steps", type=int, default=6)
     ap.add_argument("--dqn-updates", type=int, default=6)
     ap.add_argument("--methods", default=",".join(task.FA_METHODS))
+    ap.add_argument("--narrow-reps", type=int, default=20)
     args = ap.parse_args()
     key = jax.random.PRNGKey(args.seed)
     res = {"load_avg_1min_at_start": os.getloadavg()[0], "cpus": os.cpu_count(),
@@ -96,6 +113,11 @@ def main() -> None:
             res[f"dqn_cpu_seconds_per_update_{method}"] = c
             print(f"DQN {method} (k = 15, 1 seed): {s:.3f} s/update, {c:.3f} CPU-s/update",
                   flush=True)
+    if args.narrow_reps > 0:
+        t = narrow_dense_seconds(key, args.narrow_reps)
+        res.update(narrow_dense_seconds=t, narrow_dense_speedup=t["dense"] / t["narrow"])
+        print(f"FMP-2 GRU gates (forward + gradient, 16 episodes): nn.Dense {t['dense'] * 1e3:.1f} ms, "
+              f"NarrowDense {t['narrow'] * 1e3:.1f} ms ({t['dense'] / t['narrow']:.1f}x)", flush=True)
     res["load_avg_1min_at_end"] = os.getloadavg()[0]
     print(json.dumps(res))
 

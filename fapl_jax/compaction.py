@@ -1,6 +1,6 @@
 """The compacted rollout: a deterministic closed-loop policy trial by trial, each trial on
-only the episodes still going (gathered to the front of a fixed-width buffer and run CHUNK
-at a time), giving the arrays of the one-pass rollout (`fapl_jax.evaluation`'s
+only the episodes still going (listed first in an order over fixed rows, one row per
+episode, and run CHUNK at a time; no episode state moves), giving the arrays of the one-pass rollout (`fapl_jax.evaluation`'s
 ``strategy="compacted"`` uses it; tests assert the arrays equal).
 
 A one-pass rollout computes every trial of every episode and masks those after a pass; here
@@ -36,65 +36,59 @@ def closed_loop(methods: dict[str, Any]) -> list[str]:
             if methods[m].policy.plan is None and not methods[m].policy.stochastic]
 
 
-@functools.partial(jax.jit, static_argnames=("policy", "per_seed"))
-def _select(policy, per_seed: bool, params, obs: dict, idx, memory, tried, carry, chunks):
-    """One trial of the first ``chunks`` * CHUNK episodes of every seed (seed by seed, CHUNK
-    at a time; the rest keep action 0 and their carry). obs [N, ...] of every sample, idx
-    [S, W] int32 (each episode's sample), memory/tried [S, W, A], carry [S, W, ...], W a
-    multiple of CHUNK. -> (actions [S, W] int32, carry)."""
+@functools.partial(jax.jit, static_argnames=("policy", "per_seed"), donate_argnames="carry")
+def _select(policy, per_seed: bool, params, obs: dict, order, memory, tried, carry, chunks):
+    """One trial of the episodes going: for every seed the rows order[s, :chunks * CHUNK]
+    (the going ones first), CHUNK at a time. Episode state stays in place, one row per
+    episode: obs [N, ...] of every sample (row r is sample min(r, N - 1); rows >= N are
+    padding, never going), memory/tried [S, W, A], carry [S, W, ...] (donated: updated in
+    place), order [S, W] int32, W a multiple of CHUNK. -> (actions [S, W] int32 (0 where not
+    selected), carry)."""
+    n = jax.tree_util.tree_leaves(obs)[0].shape[0]
+    put = dict(mode="promise_in_bounds", unique_indices=True)  # order[s] is a permutation
 
-    def one_seed(p, i, m, tr, c):
-        split = lambda x: x.reshape(-1, CHUNK, *x.shape[1:])  # noqa: E731
-        i, m, tr, c = jax.tree_util.tree_map(split, (i, m, tr, c))
+    def seed(s, acts_carry):
+        # one seed's params sliced here, outside the chunk loop: sliced inside it, XLA fuses
+        # the slice into the head's convolutions and runs them ~2x slower (measured)
+        p = jax.tree_util.tree_map(lambda x: x[s], params) if per_seed else params
 
         def chunk(k, acts_carry):
             acts, cs = acts_carry
-            at = lambda x: jax.lax.dynamic_index_in_dim(x, k, keepdims=False)  # noqa: E731
-            j, mk, tk, ck = jax.tree_util.tree_map(at, (i, m, tr, cs))
-            o = jax.tree_util.tree_map(lambda x: x[j], obs)
-            a, ck = jax.vmap(lambda *e: policy.select(p, *e, None))(o, mk, tk, ck)
-            put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, k, 0)  # noqa: E731
-            return put(acts, a.astype(jnp.int32)), jax.tree_util.tree_map(put, cs, ck)
+            rows = jax.lax.dynamic_slice_in_dim(order[s], k * CHUNK, CHUNK)
+            o = jax.tree_util.tree_map(lambda x: x[jnp.minimum(rows, n - 1)], obs)
+            ck = jax.tree_util.tree_map(lambda x: x[s, rows], cs)
+            a, ck = jax.vmap(lambda *e: policy.select(p, *e, None))(o, memory[s, rows], tried[s, rows], ck)
+            cs = jax.tree_util.tree_map(lambda x, v: x.at[s, rows].set(v, **put), cs, ck)
+            return acts.at[s, rows].set(a.astype(jnp.int32), **put), cs
 
-        acts, c = jax.lax.fori_loop(0, chunks, chunk, (jnp.zeros(i.shape, jnp.int32), c))
-        return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), (acts, c))
+        return jax.lax.fori_loop(0, chunks, chunk, acts_carry)
 
-    if per_seed:
-        return jax.lax.map(lambda a: one_seed(*a), (params, idx, memory, tried, carry))
-    return jax.lax.map(lambda a: one_seed(params, *a), (idx, memory, tried, carry))
+    return jax.lax.fori_loop(0, order.shape[0], seed, (jnp.zeros(order.shape, jnp.int32), carry))
 
 
-@functools.partial(jax.jit, static_argnames="spec")
-def _check_and_compact(spec: EpisodeSpec, assess, idx, going, memory, tried, carry, actions):
-    """Check actions [S, W]; the episodes going on (``going`` and failed) have the failure
-    recorded and move to the front of their seed's row, in order (``pos``).
-    -> passed [S, W] bool, cost [S, W] float32, pos [S, W], and idx, memory, tried, carry
-    gathered by pos."""
-    data = jax.tree_util.tree_map(lambda x: x[idx], assess)
-    passed, cost = jax.vmap(jax.vmap(spec.assess))(data, actions)
+@functools.partial(jax.jit, static_argnames="spec", donate_argnames=("memory", "tried"))
+def _check(spec: EpisodeSpec, assess, going, memory, tried, actions):
+    """Check actions [S, W] of rows [S, W] (row r is sample min(r, N - 1)); the episodes
+    going on (``going`` and failed) have the failure recorded, in place, and come first in
+    the new order (stable). -> passed [S, W] bool, cost [S, W] float32, order [S, W] int32,
+    memory, tried."""
+    n = jax.tree_util.tree_leaves(assess)[0].shape[0]
+    rows = jnp.minimum(jnp.arange(actions.shape[1]), n - 1)
+    data = jax.tree_util.tree_map(lambda x: x[rows], assess)
+    passed, cost = jax.vmap(jax.vmap(spec.assess), in_axes=(None, 0))(data, actions)
     passed = passed.astype(bool)
     fail = lambda m, t, a: update_memory(spec, m, t, a, jnp.bool_(True), jnp.bool_(False))  # noqa: E731
     memory, tried = jax.vmap(jax.vmap(fail))(memory, tried, actions)
-    pos = jnp.argsort(~(going & ~passed), axis=1, stable=True)
-    take = lambda x: jnp.take_along_axis(x, pos.reshape(pos.shape + (1,) * (x.ndim - 2)), 1)  # noqa: E731
-    return (passed, cost.astype(jnp.float32), pos,
-            *jax.tree_util.tree_map(take, (idx, memory, tried, carry)))
+    order = jnp.argsort(~(going & ~passed), axis=1, stable=True).astype(jnp.int32)
+    return passed, cost.astype(jnp.float32), order, memory, tried
 
 
-@functools.partial(jax.jit, static_argnames="kind")
-def _first_memory(kind: str, prior, idx):
-    """m_0 [S, W, A] of the samples idx [S, W] from their priors [N, A]."""
-    return jax.vmap(jax.vmap(lambda p: init_memory(kind, p)))(prior[idx])
-
-
-def _record(out: dict, t: int, going, idx, actions, passed, cost) -> None:
-    """Write trial t of the going episodes (seed s, slot j is sample idx[s, j]) into out."""
-    seed, slot = np.nonzero(going)
-    row, hit = idx[seed, slot], passed[seed, slot]
-    out["actions"][seed, row, t] = actions[seed, slot]
-    out["passed"][seed[hit], row[hit]] = True
-    out["trials"][seed[hit], row[hit]] = t + 1
-    out["cost"][seed[hit], row[hit]] = cost[seed[hit], slot[hit]]
+@functools.partial(jax.jit, static_argnames=("kind", "seeds", "width"))
+def _first_memory(kind: str, prior, seeds: int, width: int):
+    """m_0 [S, W, A] of rows 0..W-1 (row r: sample min(r, N - 1)) from the priors [N, A]."""
+    rows = jnp.minimum(jnp.arange(width), prior.shape[0] - 1)
+    m = jax.vmap(lambda p: init_memory(kind, p))(prior[rows])
+    return jnp.broadcast_to(m, (seeds, *m.shape))
 
 
 def compacted_rollouts(spec: EpisodeSpec, method: Any, samples: dict) -> dict:
@@ -106,24 +100,26 @@ def compacted_rollouts(spec: EpisodeSpec, method: Any, samples: dict) -> dict:
            "cost": np.full((s, n), np.inf, np.float32),
            "actions": np.full((s, n, t_max), -1, np.int32)}
     width = -(-n // CHUNK) * CHUNK
-    idx = np.broadcast_to(np.arange(width, dtype=np.int32) % n, (s, width))
     going = np.broadcast_to(np.arange(width) < n, (s, width))  # False: padding or ended
-    memory = _first_memory(spec.memory, samples["obs"]["prior"], idx)
+    order = jnp.broadcast_to(jnp.arange(width, dtype=jnp.int32), (s, width))
+    memory = _first_memory(spec.memory, samples["obs"]["prior"], s, width)
     tried = jnp.zeros(memory.shape, bool)
-    carry = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (s, width, *x.shape)),
+    carry = jax.tree_util.tree_map(lambda x: jnp.array(jnp.broadcast_to(x, (s, width, *x.shape))),
                                    method.policy.init_carry())
-    on_device = idx
     for t in range(t_max):
         chunks = -(-int(going.sum(1).max()) // CHUNK)
         actions, carry = _select(method.policy, method.per_seed, method.params, samples["obs"],
-                                 on_device, memory, tried, carry, chunks)
-        passed, cost, pos, on_device, memory, tried, carry = _check_and_compact(
-            spec, samples["assess"], on_device, going, memory, tried, carry, actions)
-        passed = np.asarray(passed)
-        _record(out, t, going, idx, np.asarray(actions), passed, np.asarray(cost))
+                                 order, memory, tried, carry, chunks)
+        passed, cost, order, memory, tried = _check(spec, samples["assess"], going, memory, tried,
+                                                    actions)
+        passed, actions = np.asarray(passed), np.asarray(actions)
+        seed, row = np.nonzero(going[:, :n])
+        hit = passed[seed, row]
+        out["actions"][seed, row, t] = actions[seed, row]
+        out["passed"][seed[hit], row[hit]] = True
+        out["trials"][seed[hit], row[hit]] = t + 1
+        out["cost"][seed[hit], row[hit]] = np.asarray(cost)[seed[hit], row[hit]]
         going = going & ~passed
-        left = going.sum(1)
-        if not left.any():
+        if not going.any():
             break
-        idx, going = np.take_along_axis(idx, np.asarray(pos), 1), np.arange(width) < left[:, None]
     return out

@@ -204,6 +204,50 @@ GATE_LOGIT = 4.0  # update gate at init: sigmoid(-4) = 0.02 at t = 0 (take e), 0
                   # 2% flows from E_m, so its gradient is not zero at the start)
 
 
+def _narrow_sum(x, w):
+    """x [..., I] @ w [I, O] as I broadcast multiply-adds (fused elementwise by XLA)."""
+    y = x[..., 0:1] * w[0]
+    for i in range(1, x.shape[-1]):
+        y = y + x[..., i:i + 1] * w[i]
+    return y
+
+
+@jax.custom_vjp
+def narrow_matmul(x, w):
+    """x [..., I] @ w [I, O] for a handful of features I, O on many rows: the product and the
+    input gradient as broadcast multiply-adds, which XLA fuses with the elementwise ops around
+    them (a [rows, 8] x [8, 8] dot runs far slower on CPU), the weight gradient as one dot
+    over the rows. Equal to x @ w to float rounding, not bit for bit
+    (`benchmarks/localization_costs.py` measures it against nn.Dense)."""
+    return _narrow_sum(x, w)
+
+
+def _narrow_fwd(x, w):
+    return _narrow_sum(x, w), (x, w)
+
+
+def _narrow_bwd(res, dy):
+    x, w = res
+    dw = jnp.einsum("...i,...o->io", x, dy)
+    return _narrow_sum(dy, w.T), dw.astype(w.dtype)
+
+
+narrow_matmul.defvjp(_narrow_fwd, _narrow_bwd)
+
+
+class NarrowDense(nn.Module):
+    """nn.Dense (same parameter names and shapes) by `narrow_matmul`: x [..., I] -> [..., H]."""
+
+    features: int
+    kernel_init: Callable = nn.initializers.lecun_normal()
+    bias_init: Callable = nn.initializers.zeros
+
+    @nn.compact
+    def __call__(self, x):
+        w = self.param("kernel", self.kernel_init, (x.shape[-1], self.features), jnp.float32)
+        return narrow_matmul(x, w) + self.param("bias", self.bias_init, (self.features,), jnp.float32)
+
+
 class CellGRU(nn.Module):
     """A GRU applied to every cell: x [N, I], h [N, H] -> (h', h'). Initialised so that on a
     first step (x's last channel 1, h = 0) h' ~ tanh(GRU_GAIN * x[:, :H]) and afterwards
@@ -222,7 +266,7 @@ class CellGRU(nn.Module):
         def gate_kernel(key, shape, dtype=jnp.float32):
             return jnp.zeros(shape, dtype).at[-1].set(-2.0 * GATE_LOGIT)
 
-        dense = lambda name, kinit=zeros, binit=zeros: nn.Dense(  # noqa: E731
+        dense = lambda name, kinit=zeros, binit=zeros: NarrowDense(  # noqa: E731
             self.hidden, kernel_init=kinit, bias_init=binit, name=name)
         r = nn.sigmoid(dense("ir")(x) + dense("hr")(h))
         z = nn.sigmoid(dense("iz", gate_kernel, nn.initializers.constant(GATE_LOGIT))(x) + dense("hz")(h))

@@ -25,6 +25,22 @@ def test_depthwise_correlation_matches_direct_sum():
     np.testing.assert_allclose(out, ref, atol=1e-4)
 
 
+def test_narrow_matmul_and_its_gradients_match_a_dot():
+    """NarrowDense's product: x @ w and both gradients to float rounding, over leading axes."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 50, 9))
+    w = jax.random.normal(jax.random.PRNGKey(1), (9, 8))
+    dy = jax.random.normal(jax.random.PRNGKey(2), (3, 50, 8))
+    y, vjp = jax.vjp(task.narrow_matmul, x, w)
+    y_ref, vjp_ref = jax.vjp(lambda x, w: x @ w, x, w)
+    chex.assert_shape(y, (3, 50, 8))
+    chex.assert_trees_all_close((y, *vjp(dy)), (y_ref, *vjp_ref(dy)), rtol=1e-5, atol=1e-5)
+    layer = task.NarrowDense(8)
+    params = layer.init(jax.random.PRNGKey(3), x)
+    assert jax.tree_util.tree_map(jnp.shape, params) == {"params": {"kernel": (9, 8), "bias": (8,)}}
+    ref = x @ params["params"]["kernel"] + params["params"]["bias"]
+    chex.assert_trees_all_close(layer.apply(params, x), ref, rtol=1e-5, atol=1e-5)
+
+
 def test_max_pool_switches_and_unpool():
     x = jax.random.normal(jax.random.PRNGKey(0), (4, 4, 2))
     y, sw = pi0.max_pool_with_switches(x)
