@@ -45,11 +45,17 @@ def kernel_radius_for(size: int, max_range: float) -> int:
     return int(min(size // 8, math.ceil(max_range / 4)))
 
 
+def max_pool(x: jax.Array) -> jax.Array:
+    """2x2 max pool [H, W, C] -> [H/2, W/2, C] as a reshape and a max: nn.max_pool's values,
+    and its gradient wherever the maximum is unique, without its select-and-scatter backward
+    (~5x slower on XLA's CPU backend)."""
+    h, w, c = x.shape
+    return x.reshape(h // 2, 2, w // 2, 2, c).max(axis=(1, 3))
+
+
 def max_pool_with_switches(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """2x2 max pool [H, W, C] -> ([H/2, W/2, C], switches [H, W, C] bool: where the max was)."""
-    h, w, c = x.shape
-    blocks = x.reshape(h // 2, 2, w // 2, 2, c)
-    y = blocks.max(axis=(1, 3))
+    y = max_pool(x)
     up = jnp.repeat(jnp.repeat(y, 2, 0), 2, 1)
     return y, x == up
 
@@ -96,10 +102,8 @@ class ScanEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = nn.relu(conv(self.cfg.c1)(x))
-        x = nn.max_pool(x, (2, 2), strides=(2, 2))
-        x = nn.relu(conv(self.cfg.c2)(x))
-        x = nn.max_pool(x, (2, 2), strides=(2, 2))
+        x = max_pool(nn.relu(conv(self.cfg.c1)(x)))
+        x = max_pool(nn.relu(conv(self.cfg.c2)(x)))
         x = conv(self.cfg.cs)(x)
         h, w, _ = x.shape
         r = self.cfg.kernel_radius

@@ -35,7 +35,7 @@ from fapl_jax.errors import UserError
 from fapl_jax.heads import FMP1
 from fapl_jax.policies import Policy, QFunction, greedy_policy, q_from_module
 from fapl_jax.spec import EpisodeSpec
-from tasks.localization.pi0 import (Head, MapEncoder, NetConfig, avg_pool, conv, unpool,
+from tasks.localization.pi0 import (Head, MapEncoder, NetConfig, avg_pool, conv, max_pool, unpool,
                                     upsample)
 
 MAX_TRIALS = 5
@@ -124,7 +124,7 @@ class CoarseEncoder(nn.Module):
     @nn.compact
     def __call__(self, x):
         h = nn.relu(conv(self.widths[0])(x))
-        h = nn.max_pool(h, (2, 2), strides=(2, 2)) if h.shape[0] >= 8 else h
+        h = max_pool(h) if h.shape[0] >= 8 else h
         h = nn.relu(conv(self.widths[1])(h))
         h = nn.relu(conv(self.widths[2], dilation=2)(h))
         h = upsample(h, x.shape[0] // h.shape[0])

@@ -41,6 +41,19 @@ def test_narrow_matmul_and_its_gradients_match_a_dot():
     chex.assert_trees_all_close(layer.apply(params, x), ref, rtol=1e-5, atol=1e-5)
 
 
+def test_max_pool_gives_nn_max_pool_values_and_gradient():
+    """After a relu (ties only at zero, where relu's gradient is zero anyway) the reshape max
+    pool and nn.max_pool agree to the bit, forward and backward."""
+    import flax.linen as nn
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 12, 4))
+    ref = lambda x: nn.max_pool(jax.nn.relu(x), (2, 2), strides=(2, 2))  # noqa: E731
+    new = jax.vmap(lambda x: pi0.max_pool(jax.nn.relu(x)))
+    chex.assert_shape(new(x), (3, 8, 6, 4))
+    np.testing.assert_array_equal(new(x), ref(x))
+    grad = lambda f: jax.grad(lambda x: (f(x) ** 2).sum())(x)  # noqa: E731
+    np.testing.assert_array_equal(grad(new), grad(ref))
+
+
 def test_max_pool_switches_and_unpool():
     x = jax.random.normal(jax.random.PRNGKey(0), (4, 4, 2))
     y, sw = pi0.max_pool_with_switches(x)
