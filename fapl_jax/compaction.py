@@ -49,7 +49,7 @@ def _select(policy, per_seed: bool, params, obs: dict, order, memory, tried, car
 
     def seed(s, acts_carry):
         # one seed's params sliced here, outside the chunk loop: sliced inside it, XLA fuses
-        # the slice into the head's convolutions and runs them ~2x slower (measured)
+        # the slice into the head's convolutions, which then run far slower (docs/speed.md)
         p = jax.tree_util.tree_map(lambda x: x[s], params) if per_seed else params
 
         def chunk(k, acts_carry):

@@ -48,7 +48,7 @@ def kernel_radius_for(size: int, max_range: float) -> int:
 def max_pool(x: jax.Array) -> jax.Array:
     """2x2 max pool [H, W, C] -> [H/2, W/2, C] as a reshape and a max: nn.max_pool's values,
     and its gradient wherever the maximum is unique, without its select-and-scatter backward
-    (~5x slower on XLA's CPU backend)."""
+    (slow on XLA's CPU backend: docs/speed.md)."""
     h, w, c = x.shape
     return x.reshape(h // 2, 2, w // 2, 2, c).max(axis=(1, 3))
 
