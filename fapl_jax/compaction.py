@@ -1,7 +1,8 @@
 """The compacted rollout: a deterministic closed-loop policy trial by trial, each trial on
 only the episodes still going (listed first in an order over fixed rows, one row per
-episode, and run CHUNK at a time; no episode state moves), giving the arrays of the one-pass rollout (`fapl_jax.evaluation`'s
-``strategy="compacted"`` uses it; tests assert the arrays equal).
+episode, and run CHUNK at a time; no episode state moves), giving the arrays of the
+one-pass rollout (`fapl_jax.evaluation`'s ``strategy="compacted"`` uses it; tests assert
+the arrays equal).
 
 A one-pass rollout computes every trial of every episode and masks those after a pass; here
 a head's forward pass runs only for the trials an episode takes. Neither the spec's k nor

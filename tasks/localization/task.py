@@ -229,7 +229,7 @@ def _narrow_fwd(x, w):
 def _narrow_bwd(res, dy):
     x, w = res
     dw = jnp.einsum("...i,...o->io", x, dy)
-    return _narrow_sum(dy, w.T), dw.astype(w.dtype)
+    return _narrow_sum(dy, w.T).astype(x.dtype), dw.astype(w.dtype)
 
 
 narrow_matmul.defvjp(_narrow_fwd, _narrow_bwd)
