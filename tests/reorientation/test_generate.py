@@ -174,3 +174,49 @@ def _through_the_table(p: dict) -> dict:
         pieces += [wp[off[k, 0]:a + 1], bad, wp[a + 1:off[k, -1]]]
         new_off[k] = off[k] + k + (np.arange(off.shape[1]) >= 4)   # k waypoints added before it
     return dict(p, waypoints=np.concatenate(pieces), seg_offset=new_off)
+
+
+def test_near_duplicate_combos_take_the_spread_draws():
+    """--candidates near: the draws of spread (the rng ends in the same state, so the rest of the
+    sample -- object, placements -- is the same task), then combos 1 and 3 are combos 0 and 2
+    turned by NEAR_YAW_DEG; both sorted by (pose, yaw)."""
+    prob = np.array([0.4, 0.3, 0.2, 0.05, 0.03, 0.02])
+    for allowed in (None, np.array([1, 1, 0, 1, 1, 1], bool)):
+        r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+        sp, sy = fz.candidate_combos(r1, prob, allowed)
+        npo, ny = fz.candidate_combos(r2, prob, allowed, "near")
+        assert r1.uniform() == r2.uniform()
+        assert len(npo) == len(ny) == fz.COMBOS_PER_SPOT
+        assert np.all(np.lexsort((ny, npo)) == np.arange(fz.COMBOS_PER_SPOT))
+        gaps = [np.rad2deg(np.mod(b - a, 2 * np.pi)) for i, (pa, a) in enumerate(zip(npo, ny))
+                for pb, b in zip(npo[i + 1:], ny[i + 1:]) if pa == pb]
+        assert sum(abs(g - fz.NEAR_YAW_DEG) < 1e-9 or abs(g - (360 - fz.NEAR_YAW_DEG)) < 1e-9
+                   for g in gaps) >= 2
+        assert set(npo) <= set(sp)
+    with pytest.raises(ValueError, match="use one of"):
+        fz.candidate_combos(np.random.default_rng(0), prob, None, "close")
+
+
+def test_a_final_dir_of_other_combos_is_refused(tmp_path):
+    final = tmp_path / "final"
+    final.mkdir()
+    (final / "manifest.json").write_text(json.dumps({"parameters": {"num_candidates": 25}, "splits": {}}))
+    r = _run(["--split", "test", "--num-samples", "1", "--candidates", "near", "--out", str(tmp_path / "o"),
+              "--final-dir", str(final)])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "--candidates spread" in r.stderr and "another --final-dir" in r.stderr
+
+
+def test_a_near_sample_is_the_spread_sample_with_near_duplicate_candidates(runs):
+    """The same task (object, initial and target placements) under both --candidates; the near
+    sample's candidates come as pairs NEAR_YAW_DEG apart, each planned on its own."""
+    from tasks.reorientation.selfassess.objects import builtin_objects
+    root, _ = runs
+    store = fz.ObjectStore(builtin_objects(), str(root / "cache"))
+    a = fz.run_sample(7, 1, store, split=1)
+    b = fz.run_sample(7, 1, store, split=1, combos="near")
+    assert (a.object_id, a.init_pose, a.target_pose) == (b.object_id, b.init_pose, b.target_pose)
+    assert np.array_equal(a.initial, b.initial) and np.array_equal(a.target, b.target)
+    spot = slice(0, fz.COMBOS_PER_SPOT)
+    assert len(set(zip(b.cand_pose_idx[spot], np.round(b.cand_yaw[spot], 9)))) == fz.COMBOS_PER_SPOT
+    assert not np.array_equal(a.cand_yaw, b.cand_yaw)

@@ -451,13 +451,22 @@ def candidate(job: _Job, init: tuple, cand: tuple, tgt: tuple) -> tuple[float, i
     return np.inf, (UNCERTIFIED if uncertified else NO_PLAN), -1, -1, None
 
 
+CANDIDATE_COMBOS = ("spread", "near")
+"""How a sample's 5 (stable pose, yaw) combinations are drawn: ``spread`` (the default: each
+pose's yaws evenly around the circle) or ``near`` (issue 32's near-duplicate variant: the same
+draws, then combos 1 and 3 replaced by combos 0 and 2 turned by `NEAR_YAW_DEG`, so two pairs of
+candidates per spot differ by a few degrees of yaw and are planned independently)."""
+NEAR_YAW_DEG = 5.0
+
+
 def candidate_combos(rng: np.random.Generator, prob: np.ndarray,
-                     allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     allowed: np.ndarray | None = None, combos: str = "spread") -> tuple[np.ndarray, np.ndarray]:
     """The 5 (stable pose, yaw) combinations of a sample, sorted by (pose, yaw): ``([5] int, [5])``,
-    drawn among the stable poses ``allowed [P]`` (default all) with probabilities ``prob``."""
+    drawn among the stable poses ``allowed [P]`` (default all) with probabilities ``prob``;
+    ``combos`` one of `CANDIDATE_COMBOS` (both take the same draws from ``rng``)."""
     if allowed is not None:
         idx = np.flatnonzero(allowed)
-        poses, yaws = candidate_combos(rng, prob[idx] / prob[idx].sum())
+        poses, yaws = candidate_combos(rng, prob[idx] / prob[idx].sum(), combos=combos)
         return idx[poses], yaws
     P = len(prob)
     if P >= COMBOS_PER_SPOT:
@@ -475,6 +484,12 @@ def candidate_combos(rng: np.random.Generator, prob: np.ndarray,
             pose_out.append(p)
             yaw_out.append(np.mod(yaw0 + 2 * np.pi * r / m, 2 * np.pi))
     pose_out, yaw_out = np.array(pose_out), np.array(yaw_out)
+    if combos == "near":
+        for k in (1, 3):
+            pose_out[k] = pose_out[k - 1]
+            yaw_out[k] = np.mod(yaw_out[k - 1] + np.deg2rad(NEAR_YAW_DEG), 2 * np.pi)
+    elif combos != "spread":
+        raise ValueError(f"candidate combos {combos!r}: use one of {CANDIDATE_COMBOS}")
     order = np.lexsort((yaw_out, pose_out))
     return pose_out[order], yaw_out[order]
 
@@ -497,11 +512,13 @@ def _draw_placement(rng, od: ObjectData, pose: int) -> np.ndarray | None:
 
 
 def run_sample(seed: int, index: int, objects: ObjectStore | list[ObjectModel], cfg: PlannerConfig | None = None,
-               planner_seed: int = 0, split: int = 0, arm: wc.ArmChecker | None = None) -> Sample:
+               planner_seed: int = 0, split: int = 0, arm: wc.ArmChecker | None = None,
+               combos: str = "spread") -> Sample:
     """The pure job of sample ``index`` of split ``split`` (`seeds.SPLIT_ID`): draws from
     ``(seed, split, index)``, plans with ``planner_seed`` (every seed: `seeds`), checks the arm
     with ``arm`` (default: the store's, `workcell.COMPILED`, the producer; `workcell.REFERENCE`
-    for benchmarks). Pass an `ObjectStore` to keep the objects' data between calls."""
+    for benchmarks), draws its candidates by ``combos`` (`CANDIDATE_COMBOS`). Pass an
+    `ObjectStore` to keep the objects' data between calls."""
     cfg = cfg or PlannerConfig()
     store = objects if isinstance(objects, ObjectStore) else ObjectStore(list(objects))
     if arm is not None and arm is not store.arm:
@@ -518,7 +535,7 @@ def run_sample(seed: int, index: int, objects: ObjectStore | list[ObjectModel], 
             continue
         pi, pt = pair
         Wi, Wt = _draw_placement(rng, od, pi), _draw_placement(rng, od, pt)
-        poses, yaws = candidate_combos(rng, od.prob, od.graspable)
+        poses, yaws = candidate_combos(rng, od.prob, od.graspable, combos)
         if Wi is None or Wt is None:
             continue
         job = _Job(od, seeds.draw_seed(seed, split, index, draw, planner_seed), cfg)

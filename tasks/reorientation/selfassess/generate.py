@@ -58,6 +58,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--planner", choices=["rrtconnect", "rrt"], default="rrtconnect")
     p.add_argument("--planner-seed", type=int, default=0)
     p.add_argument("--max-edge-checks", type=int, default=PlannerConfig.max_edge_checks)
+    p.add_argument("--candidates", choices=fz.CANDIDATE_COMBOS, default="spread",
+                   help="how each spot's 5 (stable pose, yaw) combinations are drawn: spread (yaws "
+                        "around the circle) or near (the same draws, two pairs of combos per spot "
+                        f"{fz.NEAR_YAW_DEG:g} degrees of yaw apart: issue 32's near-duplicate variant)")
     p.add_argument("--objects", default=None, help="folder of .obj/.stl meshes instead of the 21 built-in models")
     p.add_argument("--cache", default=None, help="grasp-set cache folder (default <out>/cache); content-addressed")
     p.add_argument("--no-merge", action="store_true", help="only write shards")
@@ -76,7 +80,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     if a.num_samples is None:
         a.num_samples = DEFAULT_SIZES[a.split]
     if a.out is None:
-        a.out = os.path.join("runs", "reorientation", f"{a.split}-seed{a.seed}")
+        near = "" if a.candidates == "spread" else f"-{a.candidates}"
+        a.out = os.path.join("runs", "reorientation", f"{a.split}-seed{a.seed}{near}")
     return a
 
 
@@ -111,12 +116,25 @@ def check_args(a: argparse.Namespace) -> None:
     for flag, value in (("--out", a.out), ("--cache", a.cache), ("--final-dir", a.final_dir)):
         if value is not None:
             cc.output_dir(flag, value, a.force)
+    held = _final_combos(a.final_dir)
+    if not a.no_merge and held is not None and held != a.candidates:
+        raise UserError(f"--final-dir {a.final_dir}: holds splits drawn with --candidates {held}, "
+                        f"this run draws {a.candidates}: choose another --final-dir")
     if not a.no_merge and not a.force:
         done = _merged_splits(a.final_dir)
         if a.split in done:
             raise UserError(f"--final-dir {a.final_dir}: already holds the {a.split} split "
                             f"({done[a.split]} samples); pass --force to replace it (built "
                             "beside it and swapped in at the end) or choose another --final-dir")
+
+
+def _final_combos(final_dir: str) -> str | None:
+    """The --candidates of the splits a final folder's manifest lists (None: no manifest)."""
+    try:
+        with open(os.path.join(final_dir, "manifest.json")) as f:
+            return json.load(f).get("parameters", {}).get("candidate_combos", "spread")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _merged_splits(final_dir: str) -> dict[str, int]:
@@ -144,6 +162,8 @@ def run_config(a: argparse.Namespace, objects) -> dict:
         "shard_size": a.shard_size, "planner": a.planner, "planner_seed": a.planner_seed,
         "max_edge_checks": a.max_edge_checks, "object_set_hash": object_set_hash(objects),
         "grasp_settings_hash": grasp_settings_hash(),
+        # only where not the default, so shard folders started before the flag still resume
+        **({} if a.candidates == "spread" else {"candidate_combos": a.candidates}),
     }
 
 
@@ -210,7 +230,7 @@ def generate(a: argparse.Namespace) -> dict:
     jobs = [(k, k * a.shard_size, min((k + 1) * a.shard_size, a.num_samples), a.out) for k in todo]
     cache = a.cache or os.path.join(a.out, "cache")
     cfg_kwargs = {"name": a.planner, "max_edge_checks": a.max_edge_checks}
-    init = (a.objects, cache, cfg_kwargs, a.seed, SPLIT_ID[a.split], a.planner_seed)
+    init = (a.objects, cache, cfg_kwargs, a.seed, SPLIT_ID[a.split], a.planner_seed, a.candidates)
     t0 = time.time()
     from tqdm import tqdm
     bar = tqdm(total=a.num_samples, initial=sum(min((k + 1) * a.shard_size, a.num_samples) - k * a.shard_size
@@ -327,6 +347,8 @@ def merge(a: argparse.Namespace, run: dict, partial: bool) -> str | None:
         "candidate_layout": "j = spot * 5 + combo; spots along an arc (workcell.SPOTS), combos sorted by (stable pose, yaw)",
         "parameters": {
             "num_candidates": fz.NUM_CANDIDATES, "grasps_per_object": NUM_GRASPS, "lift_m": fz.LIFT,
+            "candidate_combos": a.candidates,
+            **({"near_yaw_deg": fz.NEAR_YAW_DEG} if a.candidates == "near" else {}),
             "edge_resolution_rad": RESOLUTION, "max_g1": fz.MAX_G1, "max_g2": fz.MAX_G2,
             "spots": wc.SPOTS.tolist(), "obstacles": {k: v.tolist() for k, v in wc.OBSTACLES.items()},
             "collision_model": ("capsules enclosing the official UR5 collision meshes (data/reorientation/"

@@ -27,15 +27,16 @@ class ShardWorker:
     seed: int
     split: int
     planner_seed: int
+    combos: str = "spread"      # feasibility.CANDIDATE_COMBOS
     tick: Callable[[int], None] = lambda i: None
 
 
-def shard_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed,
+def shard_worker(objects_dir, cache_dir, cfg_kwargs, seed, split, planner_seed, combos="spread",
                  tick: Callable[[int], None] | None = None) -> ShardWorker:
     """The worker of one process: its `feasibility.ObjectStore` (the object models, their data
     built once, grasp sets cached in ``cache_dir``), the planner settings and the seeds."""
     return ShardWorker(fz.ObjectStore(get_objects(objects_dir), cache_dir), PlannerConfig(**cfg_kwargs), seed,
-                       split, planner_seed, tick or (lambda i: None))
+                       split, planner_seed, combos, tick or (lambda i: None))
 
 
 def shard_path(out: str, k: int) -> str:
@@ -59,6 +60,6 @@ def shard_samples(worker: ShardWorker, start: int, stop: int) -> list:
     samples = []
     for i in range(start, stop):
         samples.append(fz.run_sample(worker.seed, i, worker.objects, worker.cfg, worker.planner_seed,
-                                     worker.split))
+                                     worker.split, combos=worker.combos))
         worker.tick(i)
     return samples
