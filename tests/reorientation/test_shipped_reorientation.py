@@ -48,7 +48,7 @@ V3_PHYSICS = learning.REPO / "data" / "reorientation" / "physics_v3"
 @pytest.mark.parametrize("tables, physics, split, plans", [
     (V3_TABLES, V3_PHYSICS, "test", 1484), (V3_TABLES, V3_PHYSICS, "train", 22980),
     (learning.TABLES, None, "test", 1402), (learning.TABLES, None, "test2", 1504),
-    (learning.TABLES, None, "train", 21544)])
+    (learning.TABLES, None, "train", 21544), (learning.TABLES, None, "dqn", 21440)])
 def test_shipped_physics_outcomes_load_and_cover_every_plan(tables, physics, split, plans):
     """data/reorientation/physics (generator 4.1) and physics_v3 (the 3.0 tables): each split's
     outcomes match the tables' sha256, cover every passing candidate, and agree with the agreement
