@@ -84,6 +84,9 @@ def _setup(tmp: Path) -> None:
     (tmp / f"{PLUGIN}.py").write_text(PLUGIN_SOURCE)
     (tmp / "broken_plugin.py").write_text("raise ImportError('needs a library it lacks')\n")
     _mixed_run(tmp / "done", tmp / "mixed")
+    phys = tmp / "physics_no_dqn"  # the shipped outcomes without the dqn split's
+    shutil.copytree(DATA / "reorientation" / "physics", phys)
+    (phys / "dqn.outcomes.npz").unlink()
     shutil.copytree(DATA / "localization", tmp / "loc_bad_arch")  # a head variant this code lacks
     run = json.loads((tmp / "loc_bad_arch" / "manifest.json").read_text())
     run["heads"]["k15/FMP-2"]["arch"] = "deep"
@@ -228,8 +231,9 @@ CASES = [
     ("cls-train-num-updates-1e12", T + ["--task", "classification", "--num-updates",
                                         str(10**12), "--out", "{tmp}/o"],
      ["--num-updates 1000000000000", "GiB", "history", "lower --seeds or --num-updates"]),
-    ("reo-train-physics-labels-shipped", T + ["--task", "reorientation", "--labels", "physics", "--out", "{tmp}/o"],
-     ["no dqn outcomes", "or pass --fa-split train"]),
+    ("reo-train-physics-labels-missing-split", T + ["--task", "reorientation", "--labels", "physics",
+                                                     "--physics", "{tmp}/physics_no_dqn", "--out", "{tmp}/o"],
+     ["no dqn outcomes", "python -m tasks.reorientation.execute", "--split dqn"]),
     ("reo-train-weight-decay", T + ["--task", "reorientation", "--weight-decay", "2", "--out", "{tmp}/o"],
      ["--weight-decay 2", "[0, 1)"]),
     ("reo-train-seeds-1e7", T + ["--task", "reorientation", "--seeds", str(10**7),

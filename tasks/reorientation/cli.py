@@ -133,16 +133,7 @@ def _check_labels(args, splits: tuple[str, ...], physics_alone: bool) -> None:
             raise UserError(f"--physics {args.physics} is read only with --labels physics")
         return
     for split in splits:
-        try:
-            physics.load_outcomes(_physics_dir(args), split, args.tables)
-        except UserError as exc:
-            if args.physics is None and Path(args.tables).resolve() == learning.TABLES.resolve():
-                hint = ("or pass --fa-split train (the shipped outcomes cover train, test and test2)"
-                        if split == "dqn" else "or train on generator 3.0's, whose outcomes are complete: "
-                        "--tables data/reorientation/tables_v3 --physics data/reorientation/physics_v3 "
-                        "--fa-split train")
-                raise UserError(f"{exc}; {hint}") from None
-            raise
+        physics.load_outcomes(_physics_dir(args), split, args.tables)
 
 
 def _outcome_shas(args, splits: tuple[str, ...]) -> dict | None:
