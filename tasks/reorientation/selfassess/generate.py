@@ -128,23 +128,31 @@ def check_args(a: argparse.Namespace) -> None:
                             "beside it and swapped in at the end) or choose another --final-dir")
 
 
-def _final_combos(final_dir: str) -> str | None:
-    """The --candidates of the splits a final folder's manifest lists (None: no manifest)."""
+def _final_manifest(final_dir: str) -> dict | None:
+    """A final folder's manifest.json (None: none, or not readable as one)."""
     try:
         with open(os.path.join(final_dir, "manifest.json")) as f:
-            return json.load(f).get("parameters", {}).get("candidate_combos", "spread")
-    except (OSError, ValueError, AttributeError):
+            m = json.load(f)
+        return m if isinstance(m, dict) else None
+    except (OSError, ValueError):
         return None
+
+
+def _final_combos(final_dir: str) -> str | None:
+    """The --candidates of the splits a final folder holds (None: no manifest)."""
+    m = _final_manifest(final_dir)
+    if m is None:
+        return None
+    par = m.get("parameters")
+    return par.get("candidate_combos", "spread") if isinstance(par, dict) else "spread"
 
 
 def _merged_splits(final_dir: str) -> dict[str, int]:
     """{split: num_samples} of the splits a final folder's manifest lists."""
-    try:
-        with open(os.path.join(final_dir, "manifest.json")) as f:
-            splits = json.load(f).get("splits", {})
-        return {k: v.get("num_samples") for k, v in splits.items()}
-    except (OSError, ValueError, AttributeError):
+    splits = (_final_manifest(final_dir) or {}).get("splits")
+    if not isinstance(splits, dict):
         return {}
+    return {k: v.get("num_samples") for k, v in splits.items() if isinstance(v, dict)}
 
 
 def _objects(a: argparse.Namespace) -> list:
